@@ -1,0 +1,118 @@
+"""Training data from a scan: voxel down-sampling and free-space samples along beams.
+
+Down-sampling keeps one centroid per occupied cell of a grid aligned at 0, as PCL's
+VoxelGrid does (cell = floor(x · (1/ds)) in f32). It runs in three parallel passes
+over a scratch sparse grid of cell slots: mark the cells, number them, then
+accumulate f64 coordinate sums and per-label counts into dense arrays by slot.
+Free samples are generated on the fly in each pass and never stored unless asked.
+"""
+import taichi as ti
+
+from .scatter import Keys, Labels, Points
+
+# What a pass over points or free samples does with each one.
+MARK, ACCUMULATE, COUNT, WRITE = 0, 1, 2, 3
+
+
+@ti.func
+def _slot_index(x, inv_ds, key_lo: ti.template(), dim: ti.template()):
+    I = ti.Vector([0] * dim)
+    for a in ti.static(range(dim)):
+        I[a] = ti.cast(ti.floor(x[a] * inv_ds), ti.i32) - key_lo[a]
+    return I
+
+
+@ti.func
+def _visit(slots: ti.template(), x, label, mode: ti.template(), inv_ds, key_lo: ti.template(),
+           sums: ti.template(), label_counts: ti.template(), dim: ti.template()):
+    I = _slot_index(x, inv_ds, key_lo, dim)
+    if ti.static(mode == MARK):
+        slots[I] = 1
+    else:
+        s = slots[I] - 1
+        for a in ti.static(range(dim)):
+            ti.atomic_add(sums[s, a], ti.cast(x[a], ti.f64))
+        ti.atomic_add(label_counts[s, label], 1)
+
+
+@ti.kernel
+def visit_points(slots: ti.template(), points: Points, labels: Labels, mode: ti.template(),
+                 inv_ds: ti.f32, key_lo: Keys, sums: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                 label_counts: ti.types.ndarray(dtype=ti.i32, ndim=2)):
+    """MARK the cell of each point, or ACCUMULATE its coordinates and label into its slot."""
+    dim = ti.static(len(slots.shape))
+    for n in range(points.shape[0]):
+        x = ti.Vector([points[n, a] for a in ti.static(range(dim))])
+        _visit(slots, x, labels[n], mode, inv_ds, key_lo, sums, label_counts, dim)
+
+
+@ti.kernel
+def number_slots(slots: ti.template(), counter: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+    """Give every marked cell a slot number 1, 2, … (order is not deterministic); counter[0] starts at 0."""
+    for I in ti.grouped(slots):
+        if slots[I] != 0:
+            slots[I] = ti.atomic_add(counter[0], 1) + 1
+
+
+@ti.kernel
+def finish_centroids(sums: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                     label_counts: ti.types.ndarray(dtype=ti.i32, ndim=2),
+                     centroids: Points, labels: Labels):
+    """Centroid and majority label (lowest label on ties) of each slot."""
+    for s in range(sums.shape[0]):
+        total = 0
+        best = 0
+        for c in range(label_counts.shape[1]):
+            n = label_counts[s, c]
+            total += n
+            if n > label_counts[s, best]:
+                best = c
+        for a in range(sums.shape[1]):
+            centroids[s, a] = ti.cast(sums[s, a] / total, ti.f32)
+        labels[s] = best
+
+
+@ti.kernel
+def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types.ndarray(dtype=ti.f32, ndim=1),
+                       free_res: ti.f32, mode: ti.template(), inv_ds: ti.f32, key_lo: Keys,
+                       sums: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                       label_counts: ti.types.ndarray(dtype=ti.i32, ndim=2),
+                       offsets: ti.types.ndarray(dtype=ti.i32, ndim=1), out: Points):
+    """Free samples of every beam origin → end: at d = r, 2r, … while d < l, one at l − r, plus the origin.
+
+    The origin counts once per beam, as in the original code. Modes: MARK and
+    ACCUMULATE work on slots; COUNT writes each beam's sample count to offsets[b];
+    WRITE stores beam b's samples at out[offsets[b]…] (offsets exclusive prefix sums).
+    """
+    dim = ti.static(len(slots.shape))
+    o = ti.Vector([origin[a] for a in ti.static(range(dim))])
+    for b in range(beam_ends.shape[0]):
+        x = ti.Vector([beam_ends[b, a] for a in ti.static(range(dim))])
+        length = (x - o).norm()
+        direction = (x - o) / ti.max(length, 1e-30)
+        n = 1
+        if ti.static(mode == WRITE):
+            for a in ti.static(range(dim)):
+                out[offsets[b], a] = o[a]
+        elif ti.static(mode == ACCUMULATE or mode == MARK):
+            _visit(slots, o, 0, mode, inv_ds, key_lo, sums, label_counts, dim)
+        d = free_res
+        while d < length:
+            pass_point = o + direction * d
+            if ti.static(mode == WRITE):
+                for a in ti.static(range(dim)):
+                    out[offsets[b] + n, a] = pass_point[a]
+            elif ti.static(mode != COUNT):
+                _visit(slots, pass_point, 0, mode, inv_ds, key_lo, sums, label_counts, dim)
+            n += 1
+            d += free_res
+        if length > free_res:
+            end_point = o + direction * (length - free_res)
+            if ti.static(mode == WRITE):
+                for a in ti.static(range(dim)):
+                    out[offsets[b] + n, a] = end_point[a]
+            elif ti.static(mode != COUNT):
+                _visit(slots, end_point, 0, mode, inv_ds, key_lo, sums, label_counts, dim)
+            n += 1
+        if ti.static(mode == COUNT):
+            offsets[b] = n

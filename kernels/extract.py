@@ -1,0 +1,101 @@
+"""Compaction of a sparse count grid into dense tables of its observed voxels.
+
+Parallel over active leaf blocks: a block counts its observed voxels, takes an
+output range with one atomic, and writes them. Row order varies between runs.
+"""
+import taichi as ti
+
+from .posterior import FloatTable, IntTable, Priors, channel_index, write_posterior
+from .scatter import Keys
+
+
+@ti.func
+def _voxel_mass(counts: ti.template(), I):
+    num_class = ti.static(counts.shape[len(counts.shape) - 1])
+    mass = ti.cast(0.0, ti.f32)
+    for c in range(num_class):
+        mass += counts[channel_index(I, c)]
+    return mass
+
+
+@ti.func
+def _block_voxel(B, v, leaf: ti.template()):
+    dim = ti.static(v.n)
+    I = ti.Vector([0] * dim)
+    for a in ti.static(range(dim)):
+        I[a] = B[a] * leaf + v[a]
+    return I
+
+
+@ti.kernel
+def count_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.template()) -> ti.i64:
+    """Number of voxels with positive kernel mass."""
+    dim = ti.static(len(counts.shape) - 1)
+    total = ti.cast(0, ti.i64)
+    for B in ti.grouped(blocks):
+        n = 0
+        for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+            if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
+                n += 1
+        total += n
+    return total
+
+
+@ti.kernel
+def count_blocks(blocks: ti.template()) -> ti.i64:
+    """Number of active leaf blocks."""
+    total = ti.cast(0, ti.i64)
+    for B in ti.grouped(blocks):
+        total += 1
+    return total
+
+
+@ti.kernel
+def compact_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.template(),
+                     key_lo: Keys, priors: Priors, free_thresh: ti.f32, occupied_thresh: ti.f32,
+                     var_thresh: ti.f32, cursor: ti.types.ndarray(dtype=ti.i64, ndim=1),
+                     keys: ti.types.ndarray(dtype=ti.i32, ndim=2),
+                     raw: ti.types.ndarray(dtype=ti.f32, ndim=2), table_f: FloatTable,
+                     table_i: IntTable):
+    """Write key, raw counts and posterior of every observed voxel; cursor[0] must start at 0."""
+    dim = ti.static(len(counts.shape) - 1)
+    num_class = ti.static(counts.shape[dim])
+    for B in ti.grouped(blocks):
+        n = 0
+        for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+            if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
+                n += 1
+        if n > 0:
+            m = ti.atomic_add(cursor[0], ti.cast(n, ti.i64))
+            for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+                I = _block_voxel(B, v, leaf)
+                if _voxel_mass(counts, I) > 0.0:
+                    for a in ti.static(range(dim)):
+                        keys[m, a] = I[a] + key_lo[a]
+                    for c in range(num_class):
+                        raw[m, c] = counts[channel_index(I, c)]
+                    write_posterior(m, counts, I, 1.0, priors, free_thresh, occupied_thresh, var_thresh,
+                                    table_f, table_i)
+                    m += 1
+
+
+@ti.kernel
+def query_voxels(counts: ti.template(), points: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                 inv_res: ti.f64, key_lo: Keys, priors: Priors, free_thresh: ti.f32,
+                 occupied_thresh: ti.f32, var_thresh: ti.f32, table_f: FloatTable,
+                 table_i: IntTable):
+    """Posterior of the voxel holding each point; points outside the grid read as unobserved."""
+    dim = ti.static(len(counts.shape) - 1)
+    for m in range(points.shape[0]):
+        I = ti.Vector([0] * dim)
+        inside = True
+        for a in ti.static(range(dim)):
+            I[a] = ti.cast(ti.floor(ti.cast(points[m, a], ti.f64) * inv_res), ti.i32) - key_lo[a]
+            if I[a] < 0 or I[a] >= counts.shape[a]:
+                inside = False
+        weight = 1.0
+        if not inside:
+            I = I * 0
+            weight = 0.0
+        write_posterior(m, counts, I, weight, priors, free_thresh, occupied_thresh, var_thresh,
+                        table_f, table_i)

@@ -1,0 +1,14 @@
+"""tibki: continuous occupancy and semantic mapping by Bayesian kernel inference on Taichi."""
+from .config import MapConfig, PRESETS, preset
+from .errors import ConfigError, ExtentError, MapFileError, ScanError, TibkiError
+from .kernels.posterior import FREE, OCCUPIED, STATE_NAMES, UNKNOWN
+from .map import BKIMap
+from .runtime import init, taichi_initialized
+from .training import ScanStats, TrainingSet
+from .voxels import Posterior, VoxelTable
+
+__version__ = "0.1.0"
+
+__all__ = ["BKIMap", "MapConfig", "PRESETS", "preset", "init", "taichi_initialized", "ScanStats",
+           "TrainingSet", "Posterior", "VoxelTable", "FREE", "OCCUPIED", "UNKNOWN", "STATE_NAMES",
+           "TibkiError", "ConfigError", "ScanError", "ExtentError", "MapFileError"]

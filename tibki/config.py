@@ -1,0 +1,201 @@
+"""The map configuration: the parameter names of the original BGKOctoMap / semantic BKI codes.
+
+One validated dataclass, loaded from and written to YAML. Every out-of-range value
+raises ConfigError naming the field.
+"""
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import yaml
+
+from .errors import ConfigError
+
+KERNELS = ("sparse", "counting")
+
+# Default extent at resolution 0.1 m; it scales with the resolution (same voxel count).
+DEFAULT_EXTENT_AT_0_1 = {2: (1024.0, 1024.0), 3: (1024.0, 1024.0, 64.0)}
+
+
+@dataclass
+class MapConfig:
+    """Parameters of a BKI map.
+
+    Attributes:
+        resolution: voxel edge length in metres.
+        sf2: σ0, the kernel's signal variance (its value at distance 0).
+        ell: ℓ, the kernel's length scale in metres; training points reach voxels within ℓ.
+        free_resolution: spacing of free-space samples along each beam (metres).
+        ds_resolution: voxel size for down-sampling hits and free samples; ≤ 0 turns it off.
+        max_range: hits farther than this from the sensor are dropped; −1 = unlimited.
+        max_range_free: keep the beams of dropped far hits as free space up to max_range (OctoMap).
+        free_thresh, occupied_thresh: probability thresholds of the free / occupied states.
+        var_thresh: variance below which a voxel may be classified free or occupied.
+        prior_A, prior_B: Beta prior pseudocounts of occupied (α) and free (β).
+        priors: optional per-class Dirichlet priors (length num_class; class 0 is free).
+        num_class: K, the number of classes including free space (2 = occupancy).
+        dim: 2 or 3.
+        kernel: "sparse" (BKI) or "counting" (counting sensor model).
+        extent: metres per axis the map covers, centred on map_center; None = 1024 × 1024 × 64 m
+            at 0.1 m, scaled with the resolution.
+        map_center: centre of the extent in metres.
+        keep_training: keep the down-sampled training points for continuous queries.
+    """
+
+    resolution: float = 0.1
+    sf2: float = 1.0
+    ell: float = 0.2
+    free_resolution: float = 0.5
+    ds_resolution: float = 0.1
+    max_range: float = -1.0
+    max_range_free: bool = False
+    free_thresh: float = 0.3
+    occupied_thresh: float = 0.7
+    var_thresh: float = 1.0
+    prior_A: float = 0.001
+    prior_B: float = 0.001
+    priors: Optional[list] = None
+    num_class: int = 2
+    dim: int = 3
+    kernel: str = "sparse"
+    extent: Optional[list] = None
+    map_center: Optional[list] = None
+    keep_training: bool = False
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    # --- validation -------------------------------------------------------------
+    def validate(self) -> None:
+        """Raise ConfigError naming the first field that is out of range."""
+        _positive(self, "resolution", "sf2", "ell", "free_resolution")
+        for name in ("ds_resolution", "max_range", "var_thresh", "prior_A", "prior_B"):
+            _finite(self, name)
+        for name in ("free_thresh", "occupied_thresh"):
+            value = _finite(self, name)
+            if not 0.0 < value < 1.0:
+                raise ConfigError(f"config field '{name}' must lie in (0, 1), got {value}")
+        if self.free_thresh > self.occupied_thresh:
+            raise ConfigError(f"config fields 'free_thresh' ({self.free_thresh}) and 'occupied_thresh' "
+                              f"({self.occupied_thresh}) are in the wrong order: free_thresh must not exceed it")
+        if self.var_thresh <= 0:
+            raise ConfigError(f"config field 'var_thresh' must be > 0, got {self.var_thresh}")
+        if self.max_range <= 0 and self.max_range != -1:
+            raise ConfigError(f"config field 'max_range' must be > 0 or -1 (unlimited), got {self.max_range}")
+        for name in ("prior_A", "prior_B"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"config field '{name}' must be > 0, got {getattr(self, name)}")
+        if not isinstance(self.num_class, int) or isinstance(self.num_class, bool) or self.num_class < 2:
+            raise ConfigError(f"config field 'num_class' must be an integer ≥ 2, got {self.num_class!r}")
+        if self.dim not in (2, 3) or isinstance(self.dim, bool):
+            raise ConfigError(f"config field 'dim' must be 2 or 3, got {self.dim!r}")
+        if self.kernel not in KERNELS:
+            raise ConfigError(f"config field 'kernel' must be one of {KERNELS}, got {self.kernel!r}")
+        if self.priors is not None:
+            if len(self.priors) != self.num_class:
+                raise ConfigError(f"config field 'priors' needs num_class = {self.num_class} values, "
+                                  f"got {len(self.priors)}")
+            for i, p in enumerate(self.priors):
+                if not (isinstance(p, (int, float)) and math.isfinite(p) and p > 0):
+                    raise ConfigError(f"config field 'priors[{i}]' must be a finite number > 0, got {p!r}")
+        for name in ("extent", "map_center"):
+            values = getattr(self, name)
+            if values is None:
+                continue
+            if len(values) != self.dim or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+                raise ConfigError(f"config field '{name}' needs {self.dim} finite numbers, got {values!r}")
+        if self.extent is not None and min(self.extent) <= 2 * self.ell:
+            raise ConfigError(f"config field 'extent' must exceed 2·ell on every axis, got {self.extent}")
+        for name in ("max_range_free", "keep_training"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"config field '{name}' must be true or false, got {getattr(self, name)!r}")
+
+    # --- derived values ---------------------------------------------------------
+    @property
+    def class_priors(self) -> list:
+        """Dirichlet prior of each class: `priors`, else prior_B for free and prior_A for the rest."""
+        if self.priors is not None:
+            return [float(p) for p in self.priors]
+        return [float(self.prior_B)] + [float(self.prior_A)] * (self.num_class - 1)
+
+    @property
+    def extent_m(self) -> tuple:
+        """Metres per axis the map covers."""
+        if self.extent is not None:
+            return tuple(float(v) for v in self.extent)
+        return tuple(v * self.resolution / 0.1 for v in DEFAULT_EXTENT_AT_0_1[self.dim])
+
+    @property
+    def center_m(self) -> tuple:
+        """Centre of the extent in metres."""
+        return tuple(float(v) for v in (self.map_center or [0.0] * self.dim))
+
+    # --- YAML -------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """Plain dict of every field."""
+        return dataclasses.asdict(self)
+
+    def to_yaml(self) -> str:
+        """YAML text of every field."""
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def replace(self, **changes) -> "MapConfig":
+        """A validated copy with some fields changed."""
+        return MapConfig.from_dict({**self.to_dict(), **changes})
+
+    @classmethod
+    def from_dict(cls, values: dict, source: str = "config") -> "MapConfig":
+        """Build from a dict; unknown keys raise ConfigError naming them."""
+        if not isinstance(values, dict):
+            raise ConfigError(f"{source}: expected a mapping of parameter names, got {type(values).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"{source}: unknown config field(s) {unknown}; known: {sorted(known)}")
+        return cls(**values)
+
+    @classmethod
+    def from_yaml(cls, path) -> "MapConfig":
+        """Load from a YAML file of parameter names."""
+        path = Path(path)
+        try:
+            values = yaml.safe_load(path.read_text()) or {}
+        except FileNotFoundError:
+            raise ConfigError(f"config file '{path}' does not exist") from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"config file '{path}' is not valid YAML: {exc}") from None
+        return cls.from_dict(values, source=f"config file '{path}'")
+
+    def save_yaml(self, path) -> None:
+        """Write every field to a YAML file."""
+        Path(path).write_text(self.to_yaml())
+
+
+def _finite(config, name):
+    value = getattr(config, name)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"config field '{name}' must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _positive(config, *names):
+    for name in names:
+        if _finite(config, name) <= 0:
+            raise ConfigError(f"config field '{name}' must be > 0, got {getattr(config, name)}")
+
+
+# Parameters the BGKOctoMap authors used with their sim_structured data.
+LA3DM_SIM_STRUCTURED = dict(resolution=0.1, sf2=1.0, ell=0.2, free_resolution=0.5, ds_resolution=0.1,
+                            max_range=8.0, free_thresh=0.3, occupied_thresh=0.7, var_thresh=100.0,
+                            prior_A=0.001, prior_B=0.001)
+
+PRESETS = {"la3dm_sim_structured": LA3DM_SIM_STRUCTURED}
+
+
+def preset(name: str, **changes) -> MapConfig:
+    """A named parameter set (e.g. 'la3dm_sim_structured'), optionally with fields changed."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; known: {sorted(PRESETS)}")
+    return MapConfig(**{**PRESETS[name], **changes})

@@ -1,0 +1,320 @@
+"""BKIMap: a Bayesian kernel inference map on a Taichi sparse grid.
+
+Occupancy (num_class = 2: Beta) and semantic (Dirichlet over K classes, 0 = free) maps,
+2-D or 3-D, with the sparse kernel or the counting sensor model. The map owns its
+SNode trees (FieldsBuilder) and frees them on destroy().
+"""
+import numpy as np
+import taichi as ti
+
+from .config import MapConfig
+from .errors import ExtentError, ScanError
+from .kernels import continuous as continuous_kernels
+from .kernels import extract as extract_kernels
+from .kernels import scatter as scatter_kernels
+from .kernels.grid import build_sparse_grid
+from .runtime import require_taichi
+from .scan_input import apply_pose, as_labels, as_origin, as_points
+from .training import ScanStats, TrainingBuilder, TrainingSet
+from .voxels import Posterior, VoxelTable
+
+OUT_OF_EXTENT = ("raise", "drop")
+
+
+class BKIMap:
+    """A continuous occupancy or semantic map by Bayesian kernel inference.
+
+    Create it after ti.init (or tibki.init); several maps can coexist. Example::
+
+        tibki.init("cpu")
+        m = tibki.BKIMap(tibki.MapConfig(resolution=0.1, ell=0.2))
+        m.insert_scan(points, origin=(0, 0, 1))
+        table = m.extract()          # every observed voxel
+        m.destroy()
+    """
+
+    def __init__(self, config: MapConfig = None, **overrides):
+        require_taichi()
+        config = config or MapConfig()
+        self.config = config.replace(**overrides) if overrides else config
+        cfg = self.config
+        self.dim, self.num_class = cfg.dim, cfg.num_class
+        self.resolution = float(cfg.resolution)
+        self._inv_res = 1.0 / self.resolution
+        extent, center = np.array(cfg.extent_m), np.array(cfg.center_m)
+        n_vox = np.ceil(extent / self.resolution).astype(np.int64)
+        key_lo = np.floor(center / self.resolution).astype(np.int64) - n_vox // 2
+        if np.any(np.abs(key_lo) + 2 * n_vox >= 2 ** 31 - 1):
+            raise ExtentError(f"extent {extent.tolist()} m at resolution {self.resolution} m needs voxel keys "
+                              f"beyond int32; use a coarser resolution or a smaller extent")
+        self._grid = build_sparse_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32)
+        self._key_lo = self._grid.key_lo
+        self.lo_m = self._key_lo * self.resolution
+        self.hi_m = (self._key_lo + np.array(self._grid.shape)) * self.resolution
+        margin = cfg.ell + self.resolution  # a training point's ℓ-ball stays inside the grid
+        self._inner_lo, self._inner_hi = self.lo_m + margin, self.hi_m - margin
+        self._priors = np.asarray(cfg.class_priors, np.float32)
+        self._thresholds = (np.float32(cfg.free_thresh), np.float32(cfg.occupied_thresh),
+                            np.float32(cfg.var_thresh))
+        self._builder = TrainingBuilder(cfg, self.lo_m, self.hi_m)
+        self._training = []  # kept (points, labels) when config.keep_training
+        self._bins = None
+        self.scans_inserted = 0
+        self.training_inserted = 0
+
+    # --- life cycle ---------------------------------------------------------------
+    def destroy(self) -> None:
+        """Free the map's Taichi fields; the map cannot be used afterwards."""
+        self._builder.destroy()
+        if self._grid is not None:
+            self._grid.destroy()
+            self._grid = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.destroy()
+
+    @property
+    def counts(self) -> ti.Field:
+        """The map's scalar count field, indexed (voxel key − key_lo …, class)."""
+        self._require_alive()
+        return self._grid.field
+
+    @property
+    def key_lo(self) -> np.ndarray:
+        """Voxel key of field index 0 on each axis."""
+        return self._key_lo.copy()
+
+    def _require_alive(self):
+        if self._grid is None:
+            raise RuntimeError("this map has been destroyed")
+
+    # --- input ---------------------------------------------------------------------
+    def insert_scan(self, points, origin=None, pose=None, labels=None, out_of_extent: str = "raise") -> ScanStats:
+        """Fuse one range scan.
+
+        Args:
+            points: (N, dim) hit points; in the world frame with `origin`, or in the sensor
+                frame with `pose` ((dim+1)×(dim+1) sensor-to-world transform).
+            origin: sensor origin in the world frame (with world-frame points).
+            pose: sensor pose (with sensor-frame points); its translation is the origin.
+            labels: (N,) classes 1 … K−1 of the hits; required for semantic maps (K > 2).
+            out_of_extent: "raise" (default) or "drop" hits outside the map's extent.
+        Returns:
+            ScanStats: points in, dropped by reason, hits and free samples inserted.
+        """
+        self._require_alive()
+        training = self.training_from_scan(points, origin=origin, pose=pose, labels=labels,
+                                           out_of_extent=out_of_extent)
+        self._scatter(training.points, training.labels)
+        self.scans_inserted += 1
+        return training.stats
+
+    def training_from_scan(self, points, origin=None, pose=None, labels=None,
+                           out_of_extent: str = "raise") -> TrainingSet:
+        """The training set insert_scan would fuse, without touching the map."""
+        self._require_alive()
+        if out_of_extent not in OUT_OF_EXTENT:
+            raise ValueError(f"out_of_extent must be one of {OUT_OF_EXTENT}, got {out_of_extent!r}")
+        points = as_points(points, self.dim)
+        if (origin is None) == (pose is None):
+            raise ScanError("give exactly one of origin (world-frame points) or pose (sensor-frame points)")
+        if pose is not None:
+            points, origin = apply_pose(points, pose, self.dim)
+        origin = as_origin(origin, self.dim)
+        if labels is None:
+            if self.num_class > 2:
+                raise ScanError(f"a semantic map (num_class = {self.num_class}) needs labels for every point")
+            labels = np.ones(len(points), np.int32)
+        labels = as_labels(labels, len(points), 1, self.num_class)
+        if not self._inside(origin[None, :])[0]:
+            raise ExtentError(f"sensor origin {origin.tolist()} lies outside the map extent "
+                              f"{self.lo_m.tolist()} … {self.hi_m.tolist()} m")
+        stats = ScanStats(points_in=len(points))
+        finite = np.all(np.isfinite(points), axis=1)
+        stats.dropped_nonfinite = int((~finite).sum())
+        points, labels = points[finite], labels[finite]
+        inside = self._inside(points)
+        if not inside.all():
+            if out_of_extent == "raise":
+                bad = points[np.argmin(inside)]
+                raise ExtentError(f"{int((~inside).sum())} point(s) lie outside the map extent "
+                                  f"{self._inner_lo.tolist()} … {self._inner_hi.tolist()} m, e.g. {bad.tolist()}; "
+                                  f"pass out_of_extent='drop' to count and drop them")
+            stats.dropped_out_of_extent = int((~inside).sum())
+            points, labels = points[inside], labels[inside]
+        return self._builder.build(np.ascontiguousarray(points, dtype=np.float32), origin, labels, stats)
+
+    def insert_training(self, points, labels, out_of_extent: str = "raise") -> int:
+        """Fuse ready training points with classes 0 … K−1 (0 = free space); returns how many."""
+        self._require_alive()
+        if out_of_extent not in OUT_OF_EXTENT:
+            raise ValueError(f"out_of_extent must be one of {OUT_OF_EXTENT}, got {out_of_extent!r}")
+        points = as_points(points, self.dim)
+        labels = as_labels(labels, len(points), 0, self.num_class)
+        if not np.all(np.isfinite(points)):
+            raise ScanError(f"training points must be finite: {int((~np.isfinite(points)).any(1).sum())} are not")
+        inside = self._inside(points)
+        if not inside.all():
+            if out_of_extent == "raise":
+                raise ExtentError(f"{int((~inside).sum())} training point(s) lie outside the map extent "
+                                  f"{self._inner_lo.tolist()} … {self._inner_hi.tolist()} m")
+            points, labels = points[inside], labels[inside]
+        self._scatter(np.ascontiguousarray(points, dtype=np.float32), labels)
+        return len(points)
+
+    def _inside(self, points: np.ndarray) -> np.ndarray:
+        return np.all((points >= self._inner_lo) & (points <= self._inner_hi), axis=1)
+
+    def _scatter(self, points: np.ndarray, labels: np.ndarray) -> None:
+        if len(points) == 0:
+            return
+        labels = np.ascontiguousarray(labels, dtype=np.int32)
+        if self.config.kernel == "sparse":
+            scatter_kernels.scatter_sparse(self._grid.field, points, labels, self._key_lo, self._inv_res,
+                                           np.float32(self.config.ell / self.resolution),
+                                           np.float32(self.config.sf2))
+        else:
+            scatter_kernels.scatter_counting(self._grid.field, points, labels, self._key_lo, self._inv_res)
+        if self.config.keep_training:
+            self._training.append((points.copy(), labels.copy()))
+            self._bins = None
+        self.training_inserted += len(points)
+
+    # --- output --------------------------------------------------------------------
+    def num_observed(self) -> int:
+        """Number of voxels that received kernel mass."""
+        self._require_alive()
+        return int(extract_kernels.count_observed(self._grid.field, self._grid.blocks, self._grid.leaf))
+
+    def extract(self) -> VoxelTable:
+        """Every observed voxel: keys, centres, counts, α, probability, variance, state, class."""
+        self._require_alive()
+        count = self.num_observed()
+        keys = np.empty((count, self.dim), np.int32)
+        counts = np.empty((count, self.num_class), np.float32)
+        table_f, table_i = np.empty((count, 4), np.float32), np.empty((count, 3), np.int32)
+        if count:
+            cursor = np.zeros(1, np.int64)
+            extract_kernels.compact_observed(self._grid.field, self._grid.blocks, self._grid.leaf, self._key_lo,
+                                             self._priors, *self._thresholds, cursor, keys, counts, table_f, table_i)
+        centers = (keys.astype(np.float64) + 0.5) * self.resolution
+        return VoxelTable(keys=keys, centers=centers, counts=counts, alpha=counts + self._priors,
+                          posterior=Posterior.from_tables(table_f, table_i))
+
+    def query(self, points) -> Posterior:
+        """Posterior of the voxel that holds each point (points outside the extent: prior, unobserved)."""
+        self._require_alive()
+        points = np.ascontiguousarray(as_points(points, self.dim, "query points"), dtype=np.float32)
+        table_f, table_i = np.empty((len(points), 4), np.float32), np.empty((len(points), 3), np.int32)
+        extract_kernels.query_voxels(self._grid.field, points, self._inv_res, self._key_lo, self._priors,
+                                     *self._thresholds, table_f, table_i)
+        return Posterior.from_tables(table_f, table_i)
+
+    def query_continuous(self, points) -> Posterior:
+        """BKI evaluated exactly at arbitrary points from the kept training points.
+
+        Needs config.keep_training and the sparse kernel. At voxel centres it equals the
+        voxel posterior; elsewhere it renders the map at any resolution.
+        """
+        self._require_alive()
+        if self.config.kernel != "sparse":
+            raise ValueError("continuous queries need kernel='sparse' (the counting model has no "
+                             "continuous form)")
+        if not self.config.keep_training:
+            raise ValueError("continuous queries need the training points: create the map with "
+                             "keep_training=True")
+        points = np.ascontiguousarray(as_points(points, self.dim, "query points"), dtype=np.float32)
+        mass = np.zeros((len(points), self.num_class), np.float32)
+        bins = self._training_bins()
+        if bins is not None:
+            continuous_kernels.continuous_mass(points, *bins, float(self.config.ell), np.float32(self.config.sf2),
+                                               self.dim, mass)
+        table_f, table_i = np.empty((len(points), 4), np.float32), np.empty((len(points), 3), np.int32)
+        continuous_kernels.posterior_of_mass(mass, self._priors, *self._thresholds, table_f, table_i)
+        return Posterior.from_tables(table_f, table_i)
+
+    def training_points(self):
+        """The kept training points (N, dim) and labels (N,), or empty arrays."""
+        if not self._training:
+            return np.empty((0, self.dim), np.float32), np.empty(0, np.int32)
+        return (np.concatenate([p for p, _ in self._training]), np.concatenate([l for _, l in self._training]))
+
+    def _training_bins(self):
+        if self._bins is None and self._training:
+            points, labels = self.training_points()
+            self._training = [(points, labels)]
+            cubes = np.floor(points.astype(np.float64) / self.config.ell).astype(np.int64)
+            key = np.zeros(len(points), np.int64)
+            for a in range(self.dim):
+                key = key * (2 * continuous_kernels.CUBE_BIAS) + (cubes[:, a] + continuous_kernels.CUBE_BIAS)
+            order = np.argsort(key, kind="stable")
+            unique, start = np.unique(key[order], return_index=True)
+            cube_start = np.append(start, len(points)).astype(np.int32)
+            self._bins = (unique, cube_start, np.ascontiguousarray(points[order]),
+                          np.ascontiguousarray(labels[order]))
+        return self._bins
+
+    # --- combination ----------------------------------------------------------------
+    def compatible_with(self, other: "BKIMap") -> None:
+        """Raise ValueError unless `other` has the same grid, classes and kernel."""
+        mine, theirs = self.config, other.config
+        for name in ("dim", "num_class", "resolution", "kernel", "sf2", "ell"):
+            if getattr(mine, name) != getattr(theirs, name):
+                raise ValueError(f"cannot merge maps whose '{name}' differ: {getattr(mine, name)} vs "
+                                 f"{getattr(theirs, name)}")
+
+    def merge(self, other: "BKIMap") -> None:
+        """Add another map's pseudocounts (and kept training points) to this one, exactly."""
+        self._require_alive()
+        self.compatible_with(other)
+        table = other.extract()
+        self.add_counts(table.keys, table.counts)
+        if self.config.keep_training:
+            self._training.extend(other._training)
+            self._bins = None
+        self.scans_inserted += other.scans_inserted
+        self.training_inserted += other.training_inserted
+
+    def add_counts(self, keys, counts) -> None:
+        """Add raw pseudocounts (M, K) at integer voxel keys (M, dim)."""
+        self._require_alive()
+        keys = np.ascontiguousarray(keys, dtype=np.int32)
+        counts = np.ascontiguousarray(counts, dtype=np.float32)
+        if keys.ndim != 2 or keys.shape[1] != self.dim or counts.shape != (len(keys), self.num_class):
+            raise ScanError(f"keys (M, {self.dim}) and counts (M, {self.num_class}) expected, got "
+                            f"{keys.shape} and {counts.shape}")
+        if not np.all(np.isfinite(counts)) or np.any(counts < 0):
+            raise ScanError("counts must be finite and non-negative")
+        hi = self._key_lo + np.array(self._grid.shape)
+        if len(keys) and (np.any(keys < self._key_lo) or np.any(keys >= hi)):
+            raise ExtentError(f"voxel keys outside this map's key range {self._key_lo.tolist()} … {(hi - 1).tolist()}")
+        if len(keys):
+            scatter_kernels.add_voxel_counts(self._grid.field, keys, counts, self._key_lo)
+
+    # --- files ----------------------------------------------------------------------
+    def save(self, path) -> None:
+        """Write the map to a versioned .npz file, atomically."""
+        from .mapfile import save_map
+        save_map(self, path)
+
+    @classmethod
+    def load(cls, path) -> "BKIMap":
+        """Read a map written by save()."""
+        from .mapfile import load_map
+        return load_map(path)
+
+    def stats(self) -> dict:
+        """Layout and size: observed voxels, active blocks and the bytes they hold."""
+        self._require_alive()
+        blocks = int(extract_kernels.count_blocks(self._grid.blocks))
+        observed = self.num_observed()
+        block_bytes = self._grid.leaf ** self.dim * self.num_class * 4
+        return {"layout": "pointer>pointer>dense", "leaf_block": self._grid.leaf, "dim": self.dim,
+                "num_class": self.num_class, "observed_voxels": observed, "active_blocks": blocks,
+                "block_bytes": blocks * block_bytes,
+                "bytes_per_observed_voxel": blocks * block_bytes / observed if observed else 0.0,
+                "scans_inserted": self.scans_inserted, "training_points_inserted": self.training_inserted,
+                "extent_m": [self.lo_m.tolist(), self.hi_m.tolist()]}

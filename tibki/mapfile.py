@@ -1,0 +1,88 @@
+"""Map files: a versioned .npz of sparse pseudocounts (keys + counts), no pickle, atomic writes."""
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .config import MapConfig
+from .errors import ConfigError, MapFileError
+
+FORMAT_NAME = "tibki-map"
+FORMAT_VERSION = 1
+_REQUIRED = ("format", "version", "config", "keys", "counts")
+
+
+def atomic_write(path, write) -> None:
+    """Call write(file_object) on a temporary file beside `path`, then rename it over `path`.
+
+    If writing fails, the temporary file is removed and an existing `path` is untouched.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_map(bki_map, path) -> None:
+    """Write keys, raw counts, config and kept training points of a map to `path` (.npz)."""
+    table = bki_map.extract().sorted()
+    training_points, training_labels = bki_map.training_points()
+    arrays = dict(format=np.array(FORMAT_NAME), version=np.array(FORMAT_VERSION),
+                  config=np.array(bki_map.config.to_yaml()), keys=table.keys, counts=table.counts,
+                  scans_inserted=np.array(bki_map.scans_inserted),
+                  training_points=training_points, training_labels=training_labels)
+    atomic_write(path, lambda handle: np.savez_compressed(handle, **arrays))
+
+
+def read_map_file(path) -> dict:
+    """The arrays of a map file, checked for format, version and shapes."""
+    path = Path(path)
+    if not path.is_file():
+        raise MapFileError(f"map file '{path}' does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
+        raise MapFileError(f"'{path}' is not a readable tibki map file (truncated or not .npz): {exc}") from None
+    missing = [name for name in _REQUIRED if name not in arrays]
+    if missing:
+        raise MapFileError(f"'{path}' is not a tibki map file: it lacks {missing}")
+    if str(arrays["format"]) != FORMAT_NAME:
+        raise MapFileError(f"'{path}' is not a tibki map file (format {str(arrays['format'])!r})")
+    version = int(arrays["version"])
+    if version != FORMAT_VERSION:
+        raise MapFileError(f"'{path}' is map format version {version}; this tibki reads version {FORMAT_VERSION}")
+    try:
+        arrays["config"] = MapConfig.from_dict(yaml.safe_load(str(arrays["config"])), source=f"map file '{path}'")
+    except (ConfigError, yaml.YAMLError, TypeError) as exc:
+        raise MapFileError(f"'{path}' holds an invalid config: {exc}") from None
+    cfg, keys, counts = arrays["config"], arrays["keys"], arrays["counts"]
+    if keys.ndim != 2 or keys.shape[1] != cfg.dim or counts.shape != (len(keys), cfg.num_class):
+        raise MapFileError(f"'{path}': keys {keys.shape} and counts {counts.shape} do not fit a "
+                           f"{cfg.dim}-D map of {cfg.num_class} classes")
+    return arrays
+
+
+def load_map(path):
+    """A new BKIMap with the contents of a map file (Taichi must be initialised)."""
+    from .map import BKIMap
+
+    arrays = read_map_file(path)
+    bki_map = BKIMap(arrays["config"])
+    bki_map.add_counts(arrays["keys"], arrays["counts"])
+    bki_map.scans_inserted = int(arrays.get("scans_inserted", 0))
+    points, labels = arrays.get("training_points"), arrays.get("training_labels")
+    if bki_map.config.keep_training and points is not None and len(points):
+        bki_map._training = [(points.astype(np.float32), labels.astype(np.int32))]
+    return bki_map

@@ -1,0 +1,32 @@
+"""Taichi start-up: tibki never calls ti.init behind the host's back."""
+import taichi as ti
+
+
+def taichi_initialized() -> bool:
+    """True when the host program has already called ti.init."""
+    return ti.lang.impl.get_runtime().prog is not None
+
+
+def require_taichi() -> None:
+    """Raise a clear error when Taichi has not been initialised."""
+    if not taichi_initialized():
+        raise RuntimeError("Taichi is not initialised: call ti.init(arch=...) or tibki.init() "
+                           "before creating a map")
+
+
+def init(arch: str = "cpu", threads: int = 0, **kwargs) -> None:
+    """Convenience for scripts: ti.init on `arch` ('cpu', 'cuda', 'vulkan', 'metal', 'gpu').
+
+    Refuses to run a second time in a process, since a second ti.init invalidates every
+    existing field. threads > 0 limits the CPU backend's threads.
+    """
+    if taichi_initialized():
+        raise RuntimeError("Taichi is already initialised; a second ti.init would invalidate "
+                           "existing fields")
+    archs = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan, "metal": ti.metal, "gpu": ti.gpu,
+             "opengl": ti.opengl}
+    if arch not in archs:
+        raise ValueError(f"unknown arch {arch!r}; choose one of {sorted(archs)}")
+    if threads > 0:
+        kwargs.setdefault("cpu_max_num_threads", threads)
+    ti.init(arch=archs[arch], **kwargs)

@@ -1,0 +1,56 @@
+"""Checks and conversions of scan input: point arrays, sensor poses, origins and labels.
+
+Everything here runs before a kernel touches the map, so bad input leaves it unchanged.
+"""
+import numpy as np
+
+from .errors import ScanError
+
+
+def as_points(points, dim: int, name: str = "points") -> np.ndarray:
+    """(N, dim) float array from array-like input; raises ScanError on wrong shape or dtype."""
+    array = np.asarray(points)
+    if array.dtype.kind not in "fiu":
+        raise ScanError(f"{name} must be numeric, got dtype {array.dtype}")
+    if array.ndim != 2 or array.shape[1] != dim:
+        raise ScanError(f"{name} must have shape (N, {dim}) for a {dim}-D map, got {array.shape}")
+    if array.shape[0] == 0:
+        raise ScanError(f"{name} is empty: a scan needs at least one point")
+    return array
+
+
+def as_origin(origin, dim: int) -> np.ndarray:
+    """(dim,) float64 sensor origin; raises ScanError unless finite and of the right length."""
+    array = np.asarray(origin, dtype=np.float64).reshape(-1)
+    if array.shape != (dim,):
+        raise ScanError(f"origin must have {dim} coordinates for a {dim}-D map, got shape {np.shape(origin)}")
+    if not np.all(np.isfinite(array)):
+        raise ScanError(f"origin must be finite, got {array.tolist()}")
+    return array
+
+
+def apply_pose(points: np.ndarray, pose, dim: int):
+    """Sensor-frame points and a (dim+1)×(dim+1) pose → world points (float64) and sensor origin."""
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (dim + 1, dim + 1):
+        raise ScanError(f"pose must be {dim + 1}×{dim + 1} for a {dim}-D map, got shape {pose.shape}")
+    if not np.all(np.isfinite(pose)):
+        raise ScanError("pose must be finite")
+    rotation, translation = pose[:dim, :dim], pose[:dim, dim]
+    return points.astype(np.float64) @ rotation.T + translation, translation.copy()
+
+
+def as_labels(labels, count: int, low: int, num_class: int, name: str = "labels") -> np.ndarray:
+    """(N,) int32 labels in [low, num_class); raises ScanError naming a bad value."""
+    array = np.asarray(labels)
+    if array.dtype.kind not in "iub":
+        raise ScanError(f"{name} must be integers, got dtype {array.dtype}")
+    if array.shape != (count,):
+        raise ScanError(f"{name} must have shape ({count},) to match the points, got {array.shape}")
+    if count:
+        bad = (array < low) | (array >= num_class)
+        if np.any(bad):
+            value = array[np.argmax(bad)]
+            raise ScanError(f"{name} must lie in {low} … {num_class - 1} for num_class = {num_class}, "
+                            f"got {value} ({int(bad.sum())} bad)")
+    return array.astype(np.int32)

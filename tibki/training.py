@@ -1,0 +1,149 @@
+"""From a scan to BKI training points: the recipe of the original codes.
+
+1. drop non-finite points (counted); 2. voxel-down-sample the hits at ds_resolution
+(centroid per cell, majority label); 3. drop down-sampled hits beyond max_range
+(optionally keeping their beams as free space up to max_range); 4. free samples along
+each kept beam at d = r, 2r, … < range, one at range − r, and the origin; 5. voxel-
+down-sample the free samples. The passes are Taichi kernels over a scratch sparse grid.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import taichi as ti
+
+from .kernels import downsample as ds_kernels
+from .kernels.grid import SparseGrid, build_sparse_grid
+
+
+@dataclass
+class ScanStats:
+    """What happened to the points of one scan."""
+
+    points_in: int = 0
+    dropped_nonfinite: int = 0
+    dropped_out_of_extent: int = 0
+    dropped_max_range: int = 0
+    hits: int = 0
+    free: int = 0
+
+    @property
+    def training_points(self) -> int:
+        """Hits plus free samples inserted."""
+        return self.hits + self.free
+
+    def as_dict(self) -> dict:
+        """Counts by name."""
+        return {"points_in": self.points_in, "dropped_nonfinite": self.dropped_nonfinite,
+                "dropped_out_of_extent": self.dropped_out_of_extent,
+                "dropped_max_range": self.dropped_max_range, "hits": self.hits, "free": self.free}
+
+
+@dataclass
+class TrainingSet:
+    """Training points with class labels (0 = free space) and the scan's statistics."""
+
+    points: np.ndarray  # (N, dim) float32
+    labels: np.ndarray  # (N,) int32
+    stats: ScanStats = field(default_factory=ScanStats)
+
+
+class TrainingBuilder:
+    """Turns scans into training sets; owns a scratch sparse grid at ds_resolution."""
+
+    def __init__(self, config, lo_m: np.ndarray, hi_m: np.ndarray):
+        self.config = config
+        self.dim = config.dim
+        self.ds = float(config.ds_resolution)
+        self._grid: SparseGrid = None
+        if self.ds > 0:
+            self._inv_ds = np.float32(1.0) / np.float32(self.ds)
+            self._key_lo = (np.floor(lo_m / self.ds) - 1).astype(np.int32)
+            self._extent = (np.ceil((hi_m - lo_m) / self.ds) + 3).astype(np.int64)
+
+    def _scratch(self) -> SparseGrid:
+        if self._grid is None:
+            self._grid = build_sparse_grid(self.dim, self._extent, self._key_lo, 0, ti.i32)
+        return self._grid
+
+    def destroy(self) -> None:
+        """Free the scratch grid."""
+        if self._grid is not None:
+            self._grid.destroy()
+            self._grid = None
+
+    # --- the recipe -------------------------------------------------------------
+    def build(self, hits: np.ndarray, origin: np.ndarray, labels: np.ndarray, stats: ScanStats) -> TrainingSet:
+        """Training set of finite, in-extent hits (N, dim) float32 seen from origin (dim,)."""
+        cfg = self.config
+        if self.ds > 0:
+            hits, labels = self.downsample(hits, labels, cfg.num_class)
+        origin32 = origin.astype(np.float32)
+        far_ends = np.empty((0, self.dim), np.float32)
+        if cfg.max_range > 0:
+            ranges = np.linalg.norm(hits - origin32, axis=1)
+            far = ranges > cfg.max_range
+            stats.dropped_max_range = int(far.sum())
+            if cfg.max_range_free and far.any():
+                unit = (hits[far] - origin32) / ranges[far, None]
+                far_ends = (origin32 + unit * np.float32(cfg.max_range)).astype(np.float32)
+            hits, labels = hits[~far], labels[~far]
+        beams = np.ascontiguousarray(np.concatenate([hits, far_ends]), dtype=np.float32)
+        free = self.free_samples(beams, origin32) if len(beams) else np.empty((0, self.dim), np.float32)
+        stats.hits, stats.free = len(hits), len(free)
+        points = np.concatenate([hits, free]).astype(np.float32)
+        all_labels = np.concatenate([labels, np.zeros(len(free), np.int32)]).astype(np.int32)
+        return TrainingSet(points=points, labels=all_labels, stats=stats)
+
+    def downsample(self, points: np.ndarray, labels: np.ndarray, num_class: int):
+        """Centroid and majority label per ds_resolution cell."""
+        points = np.ascontiguousarray(points, dtype=np.float32)
+        labels = np.ascontiguousarray(labels, dtype=np.int32)
+        return self._reduce_cells(num_class, lambda mode, sums, label_counts: ds_kernels.visit_points(
+            self._scratch().field, points, labels, mode, self._inv_ds, self._key_lo, sums, label_counts))
+
+    def free_samples(self, beam_ends: np.ndarray, origin: np.ndarray) -> np.ndarray:
+        """Free-space samples of the beams origin → beam_ends, down-sampled when ds_resolution > 0."""
+        fr = np.float32(self.config.free_resolution)
+        no_offsets = np.zeros(1, np.int32)
+        no_points = np.zeros((1, self.dim), np.float32)
+        if self.ds > 0:
+            centroids, _ = self._reduce_cells(1, lambda mode, sums, label_counts: ds_kernels.visit_free_samples(
+                self._scratch().field, beam_ends, origin, fr, mode, self._inv_ds, self._key_lo, sums,
+                label_counts, no_offsets, no_points))
+            return centroids
+        # No down-sampling: count the samples of each beam, then write them all.
+        dummy_slots = self._dummy_slots()
+        counts = np.zeros(len(beam_ends), np.int32)
+        no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, 1), np.int32)
+        ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, fr, ds_kernels.COUNT, np.float32(1),
+                                      np.zeros(self.dim, np.int32), no_sums, no_counts, counts, no_points)
+        offsets = np.zeros(len(beam_ends), np.int32)
+        np.cumsum(counts[:-1], out=offsets[1:])
+        out = np.empty((int(counts.sum()), self.dim), np.float32)
+        ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, fr, ds_kernels.WRITE, np.float32(1),
+                                      np.zeros(self.dim, np.int32), no_sums, no_counts, offsets, out)
+        return out
+
+    def _reduce_cells(self, num_labels: int, visit):
+        """Mark cells, number them, accumulate sums and label counts, return centroids and labels."""
+        grid = self._scratch()
+        no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, num_labels), np.int32)
+        visit(ds_kernels.MARK, no_sums, no_counts)
+        counter = np.zeros(1, np.int32)
+        ds_kernels.number_slots(grid.field, counter)
+        cells = int(counter[0])
+        sums = np.zeros((cells, self.dim), np.float64)
+        label_counts = np.zeros((cells, num_labels), np.int32)
+        visit(ds_kernels.ACCUMULATE, sums, label_counts)
+        grid.clear()
+        centroids = np.empty((cells, self.dim), np.float32)
+        labels = np.empty(cells, np.int32)
+        ds_kernels.finish_centroids(sums, label_counts, centroids, labels)
+        return centroids, labels
+
+    def _dummy_slots(self):
+        # COUNT and WRITE passes never touch the slots, but the kernel needs a field of the right rank.
+        if self._grid is None:
+            self._grid = build_sparse_grid(self.dim, [1] * self.dim, [0] * self.dim, 0, ti.i32)
+        return self._grid.field

@@ -1,0 +1,60 @@
+"""Tables of voxels and query results, as plain numpy arrays."""
+from dataclasses import dataclass
+
+import numpy as np
+
+from .kernels.posterior import LABEL, LABEL_PROB, LABEL_VAR, OBSERVED, PROB, STATE, VAR
+
+
+@dataclass
+class Posterior:
+    """Posterior per voxel or test point.
+
+    prob / var: occupancy probability (1 − mean of the free class) and its variance;
+    state: FREE (0), OCCUPIED (1) or UNKNOWN (2); label: the class of largest α (0 = free);
+    label_prob / label_var: that class's mean and variance; observed: received kernel mass.
+    """
+
+    prob: np.ndarray
+    var: np.ndarray
+    state: np.ndarray
+    label: np.ndarray
+    label_prob: np.ndarray
+    label_var: np.ndarray
+    observed: np.ndarray
+
+    @classmethod
+    def from_tables(cls, table_f: np.ndarray, table_i: np.ndarray) -> "Posterior":
+        """Split the kernels' float and integer tables into named columns."""
+        return cls(prob=table_f[:, PROB], var=table_f[:, VAR], state=table_i[:, STATE].astype(np.uint8),
+                   label=table_i[:, LABEL], label_prob=table_f[:, LABEL_PROB],
+                   label_var=table_f[:, LABEL_VAR], observed=table_i[:, OBSERVED].astype(bool))
+
+    def __len__(self) -> int:
+        return len(self.prob)
+
+
+@dataclass
+class VoxelTable:
+    """Every observed voxel of a map: integer keys, centres, pseudocounts and posterior."""
+
+    keys: np.ndarray  # (M, dim) int32; voxel key k covers [k·res, (k+1)·res)
+    centers: np.ndarray  # (M, dim) float64, (key + 0.5)·resolution
+    counts: np.ndarray  # (M, K) float32 kernel mass received, without priors
+    alpha: np.ndarray  # (M, K) float32 Dirichlet parameters, counts + priors
+    posterior: Posterior
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def __getattr__(self, name):
+        # prob, var, state, label, … straight from the posterior
+        if name != "posterior" and "posterior" in self.__dict__:
+            return getattr(self.__dict__["posterior"], name)
+        raise AttributeError(name)
+
+    def sorted(self) -> "VoxelTable":
+        """The same voxels in lexicographic key order (extraction order varies between runs)."""
+        order = np.lexsort(self.keys.T[::-1])
+        post = Posterior(**{k: v[order] for k, v in vars(self.posterior).items()})
+        return VoxelTable(self.keys[order], self.centers[order], self.counts[order], self.alpha[order], post)
