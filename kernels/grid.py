@@ -1,20 +1,37 @@
-"""Sparse Taichi grids that a map owns: pointer → pointer → dense, built with a FieldsBuilder.
+"""Sparse Taichi grids that maps own: a top pointer, small pointer levels, dense leaf blocks.
 
-A count grid is one scalar field indexed (voxel axes…, channel). Its index is the
-voxel key minus `key_lo`, so the field is never indexed with negative numbers.
-Two pointer levels keep the top-level pointer array small: a single pointer level
-over a 1 km × 1 km × 64 m extent at 0.1 m costs 2 GB of RSS on finalize alone.
+A grid is one scalar field indexed (voxel axes…, channel), built with a FieldsBuilder.
+Its index is the voxel key minus `key_lo`, so the field is never indexed with negative
+numbers. Several pointer levels keep the top-level pointer array small: one pointer
+level over a 1 km × 1 km × 64 m extent at 0.1 m costs 2 GB of RSS on finalize alone.
+
+Taichi 1.7.4 corrupts the heap once a process has created a few dozen sparse trees
+whose pointer or leaf nodes are large (measured: 8-30 trees with 4-40 KB nodes; 40+
+with the 64-byte pointer nodes and ≤ 4 KB leaves used here), and pointer memory is
+never returned to the OS (taichi #5777). So released grids go to a pool and a later
+grid of the same geometry reuses the tree instead of building a new one.
 """
 import contextlib
+import os
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
 
-# Leaf blocks (voxels per axis) and super blocks (leaf blocks per axis) by dimension.
-LEAF_BLOCK = {2: 16, 3: 8}
-SUPER_BLOCK = {2: 16, 3: 16}
+# Branching of the pointer levels above the leaf blocks, by dimension (64-byte pointer nodes).
+POINTER_BRANCHING = {2: (2, 2, 2, 2), 3: (2, 2, 2)}
+# Largest leaf block (voxels per axis) by dimension; smaller ones keep a block ≤ 4 KB for many classes.
+MAX_LEAF_BLOCK = {2: 16, 3: 8}
+LEAF_BLOCK_BYTES = 4096
+
+
+def leaf_block(dim: int, channels: int, itemsize: int = 4) -> int:
+    """Voxels per axis of a leaf block: the largest power of two ≤ MAX_LEAF_BLOCK within 4 KB."""
+    leaf = MAX_LEAF_BLOCK[dim]
+    while leaf > 2 and leaf ** dim * max(channels, 1) * itemsize > LEAF_BLOCK_BYTES:
+        leaf //= 2
+    return leaf
 
 
 @contextlib.contextmanager
@@ -35,30 +52,39 @@ class SparseGrid:
 
     field: ti.Field
     tree: object
-    top: object  # the top pointer SNode
-    blocks: object  # the SNode whose cells are the dense leaf blocks
+    levels: tuple  # the pointer SNodes, top first; the cells of the last are the leaf blocks
     dim: int
     channels: int
     leaf: int
     key_lo: np.ndarray  # (dim,) int32, key of field index 0
     shape: tuple  # voxels per axis
 
+    @property
+    def blocks(self):
+        """The pointer SNode whose cells are the dense leaf blocks."""
+        return self.levels[-1]
+
+    @property
+    def key(self) -> tuple:
+        """What a pooled grid must match to be reused."""
+        return (self.dim, self.channels, str(self.field.dtype), self.shape, tuple(self.key_lo.tolist()))
+
     def clear(self) -> None:
-        """Deactivate every block; values read as 0 afterwards."""
+        """Deactivate every block, deepest pointer level first; values read as 0 afterwards."""
         with quiet_taichi_log():
             # Taichi's deactivate casts its own block indices and logs a warning when compiling.
-            deactivate_blocks(self.blocks, self.top)
+            deactivate_levels(tuple(reversed(self.levels)))
 
     def destroy(self) -> None:
-        """Free the SNode tree (its memory is reused by later trees of this program)."""
+        """Destroy the SNode tree now (prefer release_grid, which lets a later grid reuse it)."""
         if self.tree is not None:
             self.tree.destroy()
             self.tree = None
 
 
-def grid_shape(dim: int, extent_voxels) -> tuple:
-    """Voxels per axis, rounded up to whole super blocks."""
-    span = LEAF_BLOCK[dim] * SUPER_BLOCK[dim]
+def grid_shape(dim: int, extent_voxels, leaf: int) -> tuple:
+    """Voxels per axis, rounded up to whole top-level cells."""
+    span = leaf * int(np.prod(POINTER_BRANCHING[dim]))
     return tuple(int(-(-int(n) // span) * span) for n in extent_voxels)
 
 
@@ -72,28 +98,79 @@ def build_sparse_grid(dim: int, extent_voxels, key_lo, channels: int, dtype) -> 
         channels: values per voxel (the last field axis); 0 means no channel axis.
         dtype: Taichi dtype of the values.
     """
-    shape = grid_shape(dim, extent_voxels)
-    leaf, sup = LEAF_BLOCK[dim], SUPER_BLOCK[dim]
+    leaf, branching = leaf_block(dim, channels), POINTER_BRANCHING[dim]
+    shape = grid_shape(dim, extent_voxels, leaf)
     axes = ti.axes(*range(dim + (1 if channels else 0)))
     chan = (1,) if channels else ()
-    top_shape = tuple(n // (leaf * sup) for n in shape) + chan
+    span = leaf * int(np.prod(branching))
+    top_shape = tuple(n // span for n in shape) + chan
     builder = ti.FieldsBuilder()
     field = ti.field(dtype)
-    top = builder.pointer(axes, top_shape)
-    blocks = top.pointer(axes, (sup,) * dim + chan)
+    levels = [builder.pointer(axes, top_shape)]
+    for b in branching:
+        levels.append(levels[-1].pointer(axes, (b,) * dim + chan))
     with warnings.catch_warnings():
         # Taichi suggests power-of-two channel counts; K classes are what they are.
-        warnings.filterwarnings("ignore", message="Shape .* is detected on non-first division")
-        blocks.dense(axes, (leaf,) * dim + ((channels,) if channels else ())).place(field)
+        warnings.filterwarnings("ignore", message="(?s).*is detected on non-first division")
+        levels[-1].dense(axes, (leaf,) * dim + ((channels,) if channels else ())).place(field)
     tree = builder.finalize()
-    return SparseGrid(field=field, tree=tree, top=top, blocks=blocks, dim=dim, channels=channels,
+    global _trees_built
+    _trees_built += 1
+    return SparseGrid(field=field, tree=tree, levels=tuple(levels), dim=dim, channels=channels,
                       leaf=leaf, key_lo=np.asarray(key_lo, dtype=np.int32), shape=shape)
 
 
 @ti.kernel
-def deactivate_blocks(blocks: ti.template(), top: ti.template()):
-    """Deactivate every leaf block, then every super block (their memory is recycled, zeroed)."""
-    for I in ti.grouped(blocks):
-        ti.deactivate(blocks, I)
-    for I in ti.grouped(top):
-        ti.deactivate(top, I)
+def deactivate_levels(levels: ti.template()):
+    """Deactivate every cell of each pointer SNode in turn (their nodes are recycled, zeroed)."""
+    for level in ti.static(levels):
+        for I in ti.grouped(level):
+            ti.deactivate(level, I)
+
+
+# --- the pool of released grids ----------------------------------------------------------
+_pool = {}
+_trees_built = 0
+
+
+def max_trees() -> int:
+    """Most sparse trees a process may build (TIBKI_MAX_TREES, default 24; crashes seen from ~30)."""
+    return int(os.environ.get("TIBKI_MAX_TREES", "24"))
+
+
+def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype) -> SparseGrid:
+    """A cleared grid of this geometry from the pool, or a newly built one.
+
+    Raises RuntimeError instead of building more trees than max_trees().
+    """
+    leaf = leaf_block(dim, channels)
+    key = (dim, channels, str(dtype), grid_shape(dim, extent_voxels, leaf),
+           tuple(int(v) for v in np.asarray(key_lo, dtype=np.int32)))
+    if _pool.get(key):
+        return _pool[key].pop()
+    if _trees_built >= max_trees():
+        raise RuntimeError(
+            f"tibki has built {_trees_built} sparse Taichi trees in this process, its limit "
+            f"(TIBKI_MAX_TREES={max_trees()}): Taichi 1.7.4 corrupts memory when a process builds "
+            f"~30 or more. Destroy maps you no longer need (a destroyed map's tree is reused by the "
+            f"next map of the same geometry) or keep fewer map geometries alive at once.")
+    return build_sparse_grid(dim, extent_voxels, key_lo, channels, dtype)
+
+
+def release_grid(grid: SparseGrid) -> None:
+    """Clear a grid and keep it for reuse by a later grid of the same geometry."""
+    grid.clear()
+    _pool.setdefault(grid.key, []).append(grid)
+
+
+def trees_built() -> int:
+    """Number of sparse trees this process has built (the pool reuses them)."""
+    return _trees_built
+
+
+def free_pool() -> None:
+    """Destroy every pooled tree (Taichi reuses the memory for later trees, never returns it)."""
+    for grids in _pool.values():
+        for grid in grids:
+            grid.destroy()
+    _pool.clear()

@@ -12,7 +12,7 @@ from .errors import ExtentError, ScanError
 from .kernels import continuous as continuous_kernels
 from .kernels import extract as extract_kernels
 from .kernels import scatter as scatter_kernels
-from .kernels.grid import build_sparse_grid
+from .kernels.grid import acquire_grid, release_grid
 from .runtime import require_taichi
 from .scan_input import apply_pose, as_labels, as_origin, as_points
 from .training import ScanStats, TrainingBuilder, TrainingSet
@@ -47,7 +47,7 @@ class BKIMap:
         if np.any(np.abs(key_lo) + 2 * n_vox >= 2 ** 31 - 1):
             raise ExtentError(f"extent {extent.tolist()} m at resolution {self.resolution} m needs voxel keys "
                               f"beyond int32; use a coarser resolution or a smaller extent")
-        self._grid = build_sparse_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32)
+        self._grid = acquire_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32)
         self._key_lo = self._grid.key_lo
         self.lo_m = self._key_lo * self.resolution
         self.hi_m = (self._key_lo + np.array(self._grid.shape)) * self.resolution
@@ -64,10 +64,14 @@ class BKIMap:
 
     # --- life cycle ---------------------------------------------------------------
     def destroy(self) -> None:
-        """Free the map's Taichi fields; the map cannot be used afterwards."""
+        """Free the map's Taichi fields; the map cannot be used afterwards.
+
+        The cleared SNode tree is kept for the next map of the same geometry (Taichi never
+        returns sparse memory to the OS, and building many trees is unsafe in Taichi 1.7.4).
+        """
         self._builder.destroy()
         if self._grid is not None:
-            self._grid.destroy()
+            release_grid(self._grid)
             self._grid = None
 
     def __enter__(self):
@@ -312,7 +316,7 @@ class BKIMap:
         blocks = int(extract_kernels.count_blocks(self._grid.blocks))
         observed = self.num_observed()
         block_bytes = self._grid.leaf ** self.dim * self.num_class * 4
-        return {"layout": "pointer>pointer>dense", "leaf_block": self._grid.leaf, "dim": self.dim,
+        return {"layout": "pointer" + ">pointer" * (len(self._grid.levels) - 1) + ">dense", "leaf_block": self._grid.leaf, "dim": self.dim,
                 "num_class": self.num_class, "observed_voxels": observed, "active_blocks": blocks,
                 "block_bytes": blocks * block_bytes,
                 "bytes_per_observed_voxel": blocks * block_bytes / observed if observed else 0.0,

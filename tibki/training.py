@@ -13,7 +13,7 @@ import numpy as np
 import taichi as ti
 
 from .kernels import downsample as ds_kernels
-from .kernels.grid import SparseGrid, build_sparse_grid
+from .kernels.grid import SparseGrid, acquire_grid, release_grid
 
 
 @dataclass
@@ -62,19 +62,29 @@ class TrainingBuilder:
             self._extent = (np.ceil((hi_m - lo_m) / self.ds) + 3).astype(np.int64)
 
     def _scratch(self) -> SparseGrid:
+        # Taken from the pool for one build() only, so every map of this geometry shares one tree.
         if self._grid is None:
-            self._grid = build_sparse_grid(self.dim, self._extent, self._key_lo, 0, ti.i32)
+            if self.ds > 0:
+                self._grid = acquire_grid(self.dim, self._extent, self._key_lo, 0, ti.i32)
+            else:  # COUNT and WRITE passes never touch slots, but the kernel needs a field of this rank
+                self._grid = acquire_grid(self.dim, [1] * self.dim, [0] * self.dim, 0, ti.i32)
         return self._grid
 
     def destroy(self) -> None:
-        """Free the scratch grid."""
+        """Return the scratch grid to the pool."""
         if self._grid is not None:
-            self._grid.destroy()
+            release_grid(self._grid)
             self._grid = None
 
     # --- the recipe -------------------------------------------------------------
     def build(self, hits: np.ndarray, origin: np.ndarray, labels: np.ndarray, stats: ScanStats) -> TrainingSet:
         """Training set of finite, in-extent hits (N, dim) float32 seen from origin (dim,)."""
+        try:
+            return self._build(hits, origin, labels, stats)
+        finally:
+            self.destroy()
+
+    def _build(self, hits, origin, labels, stats) -> TrainingSet:
         cfg = self.config
         if self.ds > 0:
             hits, labels = self.downsample(hits, labels, cfg.num_class)
@@ -113,7 +123,7 @@ class TrainingBuilder:
                 label_counts, no_offsets, no_points))
             return centroids
         # No down-sampling: count the samples of each beam, then write them all.
-        dummy_slots = self._dummy_slots()
+        dummy_slots = self._scratch().field
         counts = np.zeros(len(beam_ends), np.int32)
         no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, 1), np.int32)
         ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, fr, ds_kernels.COUNT, np.float32(1),
@@ -141,9 +151,3 @@ class TrainingBuilder:
         labels = np.empty(cells, np.int32)
         ds_kernels.finish_centroids(sums, label_counts, centroids, labels)
         return centroids, labels
-
-    def _dummy_slots(self):
-        # COUNT and WRITE passes never touch the slots, but the kernel needs a field of the right rank.
-        if self._grid is None:
-            self._grid = build_sparse_grid(self.dim, [1] * self.dim, [0] * self.dim, 0, ti.i32)
-        return self._grid.field
