@@ -64,11 +64,6 @@ class SparseGrid:
         """The pointer SNode whose cells are the dense leaf blocks."""
         return self.levels[-1]
 
-    @property
-    def key(self) -> tuple:
-        """What a pooled grid must match to be reused."""
-        return (self.dim, self.channels, str(self.field.dtype), self.shape, tuple(self.key_lo.tolist()))
-
     def clear(self) -> None:
         """Deactivate every block, deepest pointer level first; values read as 0 afterwards."""
         with quiet_taichi_log():
@@ -129,38 +124,49 @@ def deactivate_levels(levels: ti.template()):
 
 
 # --- the pool of released grids ----------------------------------------------------------
-_pool = {}
+_pool = []
 _trees_built = 0
 
 
 def max_trees() -> int:
-    """Most sparse trees a process may build (TIBKI_MAX_TREES, default 24; crashes seen from ~30)."""
-    return int(os.environ.get("TIBKI_MAX_TREES", "24"))
+    """Most sparse trees a process may build (TIBKI_MAX_TREES, default 12; crashes seen from ~16)."""
+    return int(os.environ.get("TIBKI_MAX_TREES", "12"))
 
 
-def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype) -> SparseGrid:
-    """A cleared grid of this geometry from the pool, or a newly built one.
+def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False) -> SparseGrid:
+    """A cleared grid covering extent_voxels from the pool, or a newly built one.
 
+    A pooled grid of the same rank, channels and dtype whose shape covers the extent is
+    reused whatever its key_lo (the offset is the caller's, not the tree's). round_up
+    builds power-of-two shapes so that later, larger requests still fit.
     Raises RuntimeError instead of building more trees than max_trees().
     """
     leaf = leaf_block(dim, channels)
-    key = (dim, channels, str(dtype), grid_shape(dim, extent_voxels, leaf),
-           tuple(int(v) for v in np.asarray(key_lo, dtype=np.int32)))
-    if _pool.get(key):
-        return _pool[key].pop()
-    if _trees_built >= max_trees():
-        raise RuntimeError(
-            f"tibki has built {_trees_built} sparse Taichi trees in this process, its limit "
-            f"(TIBKI_MAX_TREES={max_trees()}): Taichi 1.7.4 corrupts memory when a process builds "
-            f"~30 or more. Destroy maps you no longer need (a destroyed map's tree is reused by the "
-            f"next map of the same geometry) or keep fewer map geometries alive at once.")
-    return build_sparse_grid(dim, extent_voxels, key_lo, channels, dtype)
+    needed = grid_shape(dim, extent_voxels, leaf)
+    fitting = [g for g in _pool if (g.dim, g.channels, g.field.dtype) == (dim, channels, dtype)
+               and all(have >= need for have, need in zip(g.shape, needed))]
+    if fitting:
+        grid = min(fitting, key=lambda g: int(np.prod(g.shape, dtype=np.float64)))
+        _pool.remove(grid)
+    else:
+        if _trees_built >= max_trees():
+            raise RuntimeError(
+                f"tibki has built {_trees_built} sparse Taichi trees in this process, its limit "
+                f"(TIBKI_MAX_TREES={max_trees()}): Taichi 1.7.x crashes once a process has built about "
+                f"20 field trees (taichi #8750). Destroy maps you no longer need (a destroyed map's tree "
+                f"is reused by the next map of the same rank and classes), or keep fewer alive at once.")
+        if round_up:  # one power-of-two cube, so that a few sizes serve every later request
+            side = 1 << int(np.ceil(np.log2(max(max(needed), 64))))
+            needed = (side,) * dim
+        grid = build_sparse_grid(dim, needed, key_lo, channels, dtype)
+    grid.key_lo = np.asarray(key_lo, dtype=np.int32)
+    return grid
 
 
 def release_grid(grid: SparseGrid) -> None:
-    """Clear a grid and keep it for reuse by a later grid of the same geometry."""
+    """Clear a grid and keep its tree for reuse by a later grid."""
     grid.clear()
-    _pool.setdefault(grid.key, []).append(grid)
+    _pool.append(grid)
 
 
 def trees_built() -> int:
@@ -170,7 +176,6 @@ def trees_built() -> int:
 
 def free_pool() -> None:
     """Destroy every pooled tree (Taichi reuses the memory for later trees, never returns it)."""
-    for grids in _pool.values():
-        for grid in grids:
-            grid.destroy()
+    for grid in _pool:
+        grid.destroy()
     _pool.clear()

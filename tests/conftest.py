@@ -63,17 +63,20 @@ def require_reference(*parts):
     return path
 
 
-def table_as_dict(keys, counts):
-    """{voxel key tuple: counts row} for comparing maps regardless of row order."""
-    return {tuple(int(v) for v in k): np.asarray(c, dtype=np.float64) for k, c in zip(keys, counts)}
-
-
 def assert_counts_close(keys_a, counts_a, keys_b, counts_b, rtol=1e-4, atol=1e-6):
-    """Counts agree on the union of keys (a missing voxel counts as zero mass)."""
-    a, b = table_as_dict(keys_a, counts_a), table_as_dict(keys_b, counts_b)
-    width = next(iter(a.values())).shape if a else next(iter(b.values())).shape
-    union = sorted(set(a) | set(b))
-    A = np.array([a.get(k, np.zeros(width)) for k in union])
-    B = np.array([b.get(k, np.zeros(width)) for k in union])
-    np.testing.assert_allclose(B, A, rtol=rtol, atol=atol)
+    """Counts agree on the union of keys (a voxel missing from one table counts as zero mass)."""
+    keys_a, keys_b = np.asarray(keys_a, np.int64), np.asarray(keys_b, np.int64)
+    union, inverse = np.unique(np.concatenate([keys_a, keys_b]), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    a = np.zeros((len(union), np.shape(counts_a)[1]))
+    b = np.zeros_like(a)
+    a[inverse[:len(keys_a)]] = counts_a
+    b[inverse[len(keys_a):]] = counts_b
+    np.testing.assert_allclose(b, a, rtol=rtol, atol=atol)
     return len(union)
+
+
+def pytest_terminal_summary(terminalreporter):
+    from tibki.kernels.grid import trees_built
+
+    terminalreporter.write_line(f"tibki sparse trees built in this session: {trees_built()}")

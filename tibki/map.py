@@ -56,7 +56,7 @@ class BKIMap:
         self._priors = np.asarray(cfg.class_priors, np.float32)
         self._thresholds = (np.float32(cfg.free_thresh), np.float32(cfg.occupied_thresh),
                             np.float32(cfg.var_thresh))
-        self._builder = TrainingBuilder(cfg, self.lo_m, self.hi_m)
+        self._builder = TrainingBuilder(cfg)
         self._training = []  # kept (points, labels) when config.keep_training
         self._bins = None
         self.scans_inserted = 0

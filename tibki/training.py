@@ -51,23 +51,27 @@ class TrainingSet:
 class TrainingBuilder:
     """Turns scans into training sets; owns a scratch sparse grid at ds_resolution."""
 
-    def __init__(self, config, lo_m: np.ndarray, hi_m: np.ndarray):
+    def __init__(self, config):
         self.config = config
         self.dim = config.dim
         self.ds = float(config.ds_resolution)
         self._grid: SparseGrid = None
+        self._inv_ds = np.float32(1.0) / np.float32(self.ds) if self.ds > 0 else np.float32(1.0)
+        self._key_lo = np.zeros(self.dim, np.int32)
+        self._extent = np.ones(self.dim, np.int64)
+
+    def _cover(self, hits: np.ndarray, origin: np.ndarray) -> None:
+        # The scratch grid covers this scan's cells only (free samples lie between origin and hits).
         if self.ds > 0:
-            self._inv_ds = np.float32(1.0) / np.float32(self.ds)
-            self._key_lo = (np.floor(lo_m / self.ds) - 1).astype(np.int32)
-            self._extent = (np.ceil((hi_m - lo_m) / self.ds) + 3).astype(np.int64)
+            cells = np.floor(np.vstack([hits, origin[None, :]]).astype(np.float32) * self._inv_ds)
+            self._key_lo = (cells.min(axis=0) - 1).astype(np.int32)
+            self._extent = (cells.max(axis=0) - cells.min(axis=0) + 3).astype(np.int64)
 
     def _scratch(self) -> SparseGrid:
         # Taken from the pool for one build() only, so every map of this geometry shares one tree.
         if self._grid is None:
-            if self.ds > 0:
-                self._grid = acquire_grid(self.dim, self._extent, self._key_lo, 0, ti.i32)
-            else:  # COUNT and WRITE passes never touch slots, but the kernel needs a field of this rank
-                self._grid = acquire_grid(self.dim, [1] * self.dim, [0] * self.dim, 0, ti.i32)
+            # (with ds ≤ 0 the COUNT and WRITE passes never touch slots: any grid of this rank will do)
+            self._grid = acquire_grid(self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True)
         return self._grid
 
     def destroy(self) -> None:
@@ -86,6 +90,7 @@ class TrainingBuilder:
 
     def _build(self, hits, origin, labels, stats) -> TrainingSet:
         cfg = self.config
+        self._cover(hits, origin)
         if self.ds > 0:
             hits, labels = self.downsample(hits, labels, cfg.num_class)
         origin32 = origin.astype(np.float32)

@@ -1,0 +1,108 @@
+"""Training data from a scan: down-sampling, max range, free samples — hand-worked and vs numpy."""
+import numpy as np
+import pytest
+
+from tibki import MapConfig
+
+
+def beam_samples_reference(hit, origin, free_res):
+    """The original recipe for one beam, in numpy float32: r, 2r, … < l, then l − r when l > r."""
+    hit, origin = np.float32(hit), np.float32(origin)
+    length = np.float32(np.sqrt(np.sum((hit - origin) ** 2, dtype=np.float32)))
+    direction = (hit - origin) / length
+    out, d = [], np.float32(free_res)
+    while d < length:
+        out.append(origin + direction * d)
+        d = np.float32(d + free_res)
+    if length > free_res:
+        out.append(origin + direction * (length - np.float32(free_res)))
+    return out
+
+
+def voxel_centroids_reference(points, size):
+    keys = np.floor(points.astype(np.float32) * np.float32(1.0 / np.float32(size))).astype(np.int64)
+    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    sums = np.zeros((len(unique), points.shape[1]))
+    np.add.at(sums, inverse.reshape(-1), points.astype(np.float64))
+    return sums / np.bincount(inverse.reshape(-1))[:, None]
+
+
+def sort_rows(a):
+    return a[np.lexsort(np.round(a, 4).T[::-1])]
+
+
+def test_single_beam_without_downsampling(make_map):
+    m = make_map(MapConfig(ds_resolution=-1, free_resolution=0.5))
+    train = m.training_from_scan([[2.0, 0.0, 1.0]], origin=[0.0, 0.0, 1.0])
+    free = train.points[train.labels == 0]
+    # d = 0.5, 1.0, 1.5, then l − r = 1.5 again, plus the origin
+    expected = np.array([[0, 0, 1], [0.5, 0, 1], [1.0, 0, 1], [1.5, 0, 1], [1.5, 0, 1]], np.float32)
+    np.testing.assert_allclose(sort_rows(free), sort_rows(expected), atol=1e-6)
+    assert train.labels.tolist().count(1) == 1 and train.stats.free == 5
+
+
+def test_downsampling_merges_and_votes(make_map):
+    m = make_map(MapConfig(num_class=5, ds_resolution=0.1, free_resolution=10.0))
+    points = np.array([[1.01, 1.01, 1.01], [1.03, 1.05, 1.02], [1.08, 1.02, 1.09], [1.51, 1.0, 1.0]], np.float32)
+    train = m.training_from_scan(points, origin=[1.45, 1.05, 1.05], labels=[2, 3, 2, 1])
+    hits = train.points[train.labels > 0]
+    order = np.argsort(hits[:, 0])
+    np.testing.assert_allclose(hits[order], [points[:3].mean(axis=0), points[3]], atol=1e-6)
+    assert train.labels[train.labels > 0][order].tolist() == [2, 1]  # majority of 2, 3, 2
+
+
+def test_random_scan_matches_numpy_recipe(make_map, rng):
+    cfg = MapConfig(ds_resolution=0.1, free_resolution=0.3, max_range=6.0)
+    m = make_map(cfg)
+    origin = np.array([0.3, -0.2, 1.1])
+    directions = rng.normal(size=(800, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    points = (origin + directions * rng.uniform(0.2, 8.0, (800, 1))).astype(np.float32)
+    train = m.training_from_scan(points, origin=origin)
+    hits = voxel_centroids_reference(points, 0.1).astype(np.float32)
+    far = np.linalg.norm(hits - origin.astype(np.float32), axis=1) > 6.0
+    assert train.stats.dropped_max_range == int(far.sum()) > 0
+    hits = hits[~far]
+    np.testing.assert_allclose(sort_rows(train.points[train.labels == 1]), sort_rows(hits), atol=1e-5)
+    free = [origin.astype(np.float32)] * len(hits)
+    for h in hits:
+        free += beam_samples_reference(h, origin, 0.3)
+    free = voxel_centroids_reference(np.array(free, np.float32), 0.1)
+    mine = train.points[train.labels == 0]
+    assert len(mine) == len(free)
+    np.testing.assert_allclose(sort_rows(mine), sort_rows(free), atol=1e-4)
+
+
+def test_nonfinite_points_are_dropped_and_counted(make_map):
+    m = make_map(MapConfig())
+    points = np.array([[1, 1, 1], [np.nan, 0, 0], [np.inf, 1, 1], [1.5, 1, 1]], np.float32)
+    stats = m.insert_scan(points, origin=[0, 0, 1])
+    assert stats.points_in == 4 and stats.dropped_nonfinite == 2 and stats.hits == 2
+
+
+def test_max_range_free_keeps_far_beams_as_free_space(make_map):
+    base = dict(max_range=2.0, ds_resolution=-1, free_resolution=0.5)
+    far_hit = [[5.0, 0.0, 0.0]]
+    dropped = make_map(MapConfig(**base)).training_from_scan(far_hit, origin=[0, 0, 0])
+    assert dropped.stats.dropped_max_range == 1 and len(dropped.points) == 0
+    kept = make_map(MapConfig(max_range_free=True, **base)).training_from_scan(far_hit, origin=[0, 0, 0])
+    assert kept.stats.hits == 0 and np.all(kept.labels == 0)
+    assert np.max(kept.points[:, 0]) == pytest.approx(1.5) and len(kept.points) == 5  # 0, .5, 1, 1.5, 1.5
+
+
+def test_sensor_frame_points_with_pose(make_map):
+    m = make_map(MapConfig(ds_resolution=-1))
+    pose = np.eye(4)
+    pose[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]  # 90° about z
+    pose[:3, 3] = [1.0, 2.0, 0.5]
+    train = m.training_from_scan([[1.0, 0.0, 0.0]], pose=pose)
+    np.testing.assert_allclose(train.points[train.labels == 1], [[1.0, 3.0, 0.5]], atol=1e-6)
+    assert [1.0, 2.0, 0.5] in train.points.tolist()  # the origin is a free sample
+
+
+def test_2d_scan_with_pose(make_map):
+    m = make_map(MapConfig(dim=2, ds_resolution=-1, free_resolution=1.0))
+    pose = np.array([[1.0, 0, 3.0], [0, 1.0, 4.0], [0, 0, 1.0]])
+    train = m.training_from_scan([[2.5, 0.0]], pose=pose)
+    np.testing.assert_allclose(train.points[train.labels == 1], [[5.5, 4.0]])
+    assert train.stats.free == 4  # origin, d = 1, 2, and l − r = 1.5
