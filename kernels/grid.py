@@ -13,7 +13,6 @@ grid of the same geometry reuses the tree instead of building a new one.
 """
 import contextlib
 import os
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,9 +103,8 @@ def build_sparse_grid(dim: int, extent_voxels, key_lo, channels: int, dtype) -> 
     levels = [builder.pointer(axes, top_shape)]
     for b in branching:
         levels.append(levels[-1].pointer(axes, (b,) * dim + chan))
-    with warnings.catch_warnings():
+    with quiet_taichi_log():
         # Taichi suggests power-of-two channel counts; K classes are what they are.
-        warnings.filterwarnings("ignore", message="(?s).*is detected on non-first division")
         levels[-1].dense(axes, (leaf,) * dim + ((channels,) if channels else ())).place(field)
     tree = builder.finalize()
     global _trees_built

@@ -1,0 +1,62 @@
+"""Embedding rules: no ti.init behind the host's back, own fields, several maps, destroy."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from tibki import BKIMap, MapConfig
+
+
+def test_map_refuses_to_start_taichi_itself():
+    code = "import tibki\ntry:\n    tibki.BKIMap()\nexcept RuntimeError as e:\n    print(e)\n"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert "Taichi is not initialised" in out.stdout
+
+
+def test_init_refuses_a_second_init():
+    import tibki
+
+    with pytest.raises(RuntimeError, match="already initialised"):
+        tibki.init("cpu")
+
+
+def test_maps_coexist_with_host_fields_and_each_other(make_map):
+    host = ti.field(ti.f32, shape=8)  # the host placed and used its own field first
+
+    @ti.kernel
+    def fill():
+        for i in host:
+            host[i] = i
+
+    fill()
+    a = make_map(MapConfig())
+    b = make_map(MapConfig())
+    a.insert_training([[0.05, 0.05, 0.05]], [1])
+    b.insert_training([[1.05, 1.05, 1.05]], [0])
+    assert a.extract().counts[:, 1].max() == pytest.approx(1.0)
+    assert b.extract().counts[:, 1].max() == 0.0
+    assert host.to_numpy().tolist() == list(range(8))
+
+
+def test_destroyed_map_is_unusable_and_its_tree_is_reused(make_map):
+    from tibki.kernels.grid import trees_built
+
+    first = BKIMap(MapConfig())
+    first.insert_training([[0.05, 0.05, 0.05]], [1])
+    first.destroy()
+    with pytest.raises(RuntimeError, match="destroyed"):
+        first.extract()
+    built = trees_built()
+    second = make_map(MapConfig())
+    assert trees_built() == built  # the freed tree was reused ...
+    assert second.num_observed() == 0  # ... and it starts empty
+
+
+def test_stats_report_the_layout(make_map):
+    m = make_map(MapConfig())
+    m.insert_training([[0.05, 0.05, 0.05]], [1])
+    stats = m.stats()
+    assert stats["layout"].startswith("pointer") and stats["observed_voxels"] == 27
+    assert stats["active_blocks"] >= 1 and stats["bytes_per_observed_voxel"] > 0

@@ -1,0 +1,74 @@
+"""Map files: round trip, atomic writes, clear errors for files that are not maps."""
+import os
+
+import numpy as np
+import pytest
+
+import tibki
+from tibki import MapConfig, MapFileError
+from tibki import mapfile
+
+
+@pytest.fixture
+def fused_map(make_map, rng):
+    m = make_map(MapConfig(num_class=5, keep_training=True))
+    points = (rng.random((400, 3)) * 2).astype(np.float32)
+    m.insert_training(points, rng.integers(0, 5, 400))
+    return m
+
+
+def test_round_trip_keeps_every_voxel(fused_map, tmp_path, make_map):
+    path = tmp_path / "map.npz"
+    fused_map.save(path)
+    loaded = tibki.BKIMap.load(path)
+    try:
+        a, b = fused_map.extract().sorted(), loaded.extract().sorted()
+        assert loaded.config == fused_map.config
+        np.testing.assert_array_equal(a.keys, b.keys)
+        np.testing.assert_array_equal(a.counts, b.counts)
+        np.testing.assert_array_equal(a.state, b.state)
+        np.testing.assert_array_equal(loaded.training_points()[0], fused_map.training_points()[0])
+    finally:
+        loaded.destroy()
+
+
+def test_failed_save_leaves_the_old_file_intact(fused_map, tmp_path, monkeypatch):
+    path = tmp_path / "map.npz"
+    fused_map.save(path)
+    original = path.read_bytes()
+
+    def broken_savez(handle, **arrays):
+        handle.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(mapfile.np, "savez_compressed", broken_savez)
+    with pytest.raises(OSError, match="disk full"):
+        fused_map.save(path)
+    assert path.read_bytes() == original
+    assert os.listdir(tmp_path) == ["map.npz"]  # no temporary file left behind
+
+
+def test_truncated_file_is_named(fused_map, tmp_path):
+    path = tmp_path / "map.npz"
+    fused_map.save(path)
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(MapFileError, match="map.npz"):
+        mapfile.read_map_file(path)
+
+
+def test_not_a_map_and_other_versions(tmp_path):
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.arange(3))
+    with pytest.raises(MapFileError, match="lacks"):
+        mapfile.read_map_file(other)
+    future = tmp_path / "future.npz"
+    np.savez(future, format=np.array("tibki-map"), version=np.array(99), config=np.array("{}"),
+             keys=np.zeros((0, 3), np.int32), counts=np.zeros((0, 2), np.float32))
+    with pytest.raises(MapFileError, match="version 99"):
+        mapfile.read_map_file(future)
+    text = tmp_path / "notes.npz"
+    text.write_text("hello")
+    with pytest.raises(MapFileError, match="notes.npz"):
+        mapfile.read_map_file(text)
+    with pytest.raises(MapFileError, match="does not exist"):
+        mapfile.read_map_file(tmp_path / "missing.npz")
