@@ -47,10 +47,11 @@ def visit_points(slots: ti.template(), points: Points, labels: Labels, mode: ti.
 
 
 @ti.kernel
-def number_slots(slots: ti.template(), counter: ti.types.ndarray(dtype=ti.i32, ndim=1)):
-    """Give every marked cell a slot number 1, 2, … (order is not deterministic); counter[0] starts at 0."""
+def number_slots(slots: ti.template(), counter: ti.types.ndarray(dtype=ti.i32, ndim=1), lo: ti.i32,
+                 hi: ti.i32):
+    """Number the marked cells with axis-0 index in [lo, hi) 1, 2, … (order varies); counter[0] starts at 0."""
     for I in ti.grouped(slots):
-        if slots[I] != 0:
+        if lo <= I[0] and I[0] < hi and slots[I] != 0:
             slots[I] = ti.atomic_add(counter[0], 1) + 1
 
 

@@ -27,32 +27,41 @@ def _block_voxel(B, v, leaf: ti.template()):
     return I
 
 
+@ti.func
+def _in_slot(B, leaf: ti.template(), lo, hi):
+    start = B[0] * leaf
+    return lo <= start and start < hi
+
+
 @ti.kernel
-def count_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.template()) -> ti.i64:
-    """Number of voxels with positive kernel mass."""
+def count_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.template(), lo: ti.i32,
+                   hi: ti.i32) -> ti.i64:
+    """Number of voxels with positive kernel mass among the blocks with axis-0 index in [lo, hi)."""
     dim = ti.static(len(counts.shape) - 1)
     total = ti.cast(0, ti.i64)
     for B in ti.grouped(blocks):
-        n = 0
-        for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
-            if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
-                n += 1
-        total += n
+        if _in_slot(B, leaf, lo, hi):
+            n = 0
+            for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+                if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
+                    n += 1
+            total += n
     return total
 
 
 @ti.kernel
-def count_blocks(blocks: ti.template()) -> ti.i64:
-    """Number of active leaf blocks."""
+def count_blocks(blocks: ti.template(), leaf: ti.template(), lo: ti.i32, hi: ti.i32) -> ti.i64:
+    """Number of active leaf blocks with axis-0 index in [lo, hi)."""
     total = ti.cast(0, ti.i64)
     for B in ti.grouped(blocks):
-        total += 1
+        if _in_slot(B, leaf, lo, hi):
+            total += 1
     return total
 
 
 @ti.kernel
-def compact_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.template(),
-                     key_lo: Keys, priors: Priors, free_thresh: ti.f32, occupied_thresh: ti.f32,
+def compact_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.template(), lo: ti.i32,
+                     hi: ti.i32, key_lo: Keys, priors: Priors, free_thresh: ti.f32, occupied_thresh: ti.f32,
                      var_thresh: ti.f32, cursor: ti.types.ndarray(dtype=ti.i64, ndim=1),
                      keys: ti.types.ndarray(dtype=ti.i32, ndim=2),
                      raw: ti.types.ndarray(dtype=ti.f32, ndim=2), table_f: FloatTable,
@@ -62,9 +71,10 @@ def compact_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.temp
     num_class = ti.static(counts.shape[dim])
     for B in ti.grouped(blocks):
         n = 0
-        for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
-            if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
-                n += 1
+        if _in_slot(B, leaf, lo, hi):
+            for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+                if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
+                    n += 1
         if n > 0:
             m = ti.atomic_add(cursor[0], ti.cast(n, ti.i64))
             for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
@@ -81,21 +91,22 @@ def compact_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.temp
 
 @ti.kernel
 def query_voxels(counts: ti.template(), points: ti.types.ndarray(dtype=ti.f32, ndim=2),
-                 inv_res: ti.f64, key_lo: Keys, priors: Priors, free_thresh: ti.f32,
+                 inv_res: ti.f64, key_lo: Keys, bounds_lo: Keys, bounds_hi: Keys, priors: Priors, free_thresh: ti.f32,
                  occupied_thresh: ti.f32, var_thresh: ti.f32, table_f: FloatTable,
                  table_i: IntTable):
-    """Posterior of the voxel holding each point; points outside the grid read as unobserved."""
+    """Posterior of the voxel holding each point; points outside [bounds_lo, bounds_hi) read as unobserved."""
     dim = ti.static(len(counts.shape) - 1)
     for m in range(points.shape[0]):
         I = ti.Vector([0] * dim)
         inside = True
         for a in ti.static(range(dim)):
             I[a] = ti.cast(ti.floor(ti.cast(points[m, a], ti.f64) * inv_res), ti.i32) - key_lo[a]
-            if I[a] < 0 or I[a] >= counts.shape[a]:
+            if I[a] < bounds_lo[a] or I[a] >= bounds_hi[a]:
                 inside = False
         weight = 1.0
         if not inside:
-            I = I * 0
+            for a in ti.static(range(dim)):
+                I[a] = bounds_lo[a]
             weight = 0.0
         write_posterior(m, counts, I, weight, priors, free_thresh, occupied_thresh, var_thresh,
                         table_f, table_i)

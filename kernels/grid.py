@@ -1,15 +1,13 @@
-"""Sparse Taichi grids that maps own: a top pointer, small pointer levels, dense leaf blocks.
+"""Sparse Taichi grids for maps: a top pointer, small pointer levels, dense leaf blocks.
 
-A grid is one scalar field indexed (voxel axes…, channel), built with a FieldsBuilder.
-Its index is the voxel key minus `key_lo`, so the field is never indexed with negative
-numbers. Several pointer levels keep the top-level pointer array small: one pointer
-level over a 1 km × 1 km × 64 m extent at 0.1 m costs 2 GB of RSS on finalize alone.
+A grid is a scalar field indexed (voxel axes…, channel), built with a FieldsBuilder.
+Several pointer levels keep the top-level pointer array small: one pointer level over
+a 1 km × 1 km × 64 m extent at 0.1 m costs 2 GB of RSS on finalize alone.
 
-Taichi 1.7.4 corrupts the heap once a process has created a few dozen sparse trees
-whose pointer or leaf nodes are large (measured: 8-30 trees with 4-40 KB nodes; 40+
-with the 64-byte pointer nodes and ≤ 4 KB leaves used here), and pointer memory is
-never returned to the OS (taichi #5777). So released grids go to a pool and a later
-grid of the same geometry reuses the tree instead of building a new one.
+Taichi 1.7.x corrupts the heap once a process has built some 16-30 sparse trees (measured
+here; cf. taichi #8750), and never returns pointer memory to the OS (taichi #5777). So the
+grids of one rank, class count and dtype share an arena: one tree with SLOTS_PER_ARENA
+slots stacked along axis 0. A grid is a slot; destroying a map clears its slot for the next.
 """
 import contextlib
 import os
@@ -19,7 +17,7 @@ import numpy as np
 import taichi as ti
 
 # Branching of the pointer levels above the leaf blocks, by dimension (64-byte pointer nodes).
-POINTER_BRANCHING = {2: (2, 2, 2, 2), 3: (2, 2, 2)}
+POINTER_BRANCHING = {2: (2, 2, 2, 2), 3: (2, 2, 2, 2)}
 # Largest leaf block (voxels per axis) by dimension; smaller ones keep a block ≤ 4 KB for many classes.
 MAX_LEAF_BLOCK = {2: 16, 3: 8}
 LEAF_BLOCK_BYTES = 4096
@@ -45,35 +43,122 @@ def quiet_taichi_log():
         ti._logging.set_logging_level(current)
 
 
+class Arena:
+    """One SNode tree holding `slots` grids of equal shape, stacked along axis 0.
+
+    Every map of the same rank and class count shares an arena, so a process builds a
+    few trees however many maps it makes: Taichi 1.7.x crashes after some 16-30 trees.
+    """
+
+    def __init__(self, dim: int, slot_shape: tuple, channels: int, dtype, slots: int):
+        self.dim, self.channels, self.dtype, self.slots = dim, channels, dtype, slots
+        self.leaf = leaf_block(dim, channels)
+        branching = POINTER_BRANCHING[dim]
+        self.span = self.leaf * int(np.prod(branching))
+        self.slot_shape = tuple(int(n) for n in slot_shape)
+        shape = (self.slot_shape[0] * slots,) + self.slot_shape[1:]
+        axes = ti.axes(*range(dim + (1 if channels else 0)))
+        chan = (1,) if channels else ()
+        builder = ti.FieldsBuilder()
+        self.field = ti.field(dtype)
+        levels = [builder.pointer(axes, tuple(n // self.span for n in shape) + chan)]
+        for b in branching:
+            levels.append(levels[-1].pointer(axes, (b,) * dim + chan))
+        with quiet_taichi_log():
+            # Taichi suggests power-of-two channel counts; K classes are what they are.
+            levels[-1].dense(axes, (self.leaf,) * dim + ((channels,) if channels else ())).place(self.field)
+        self.levels = tuple(levels)
+        # voxels per cell of each pointer level along an axis, top first
+        self.level_spans = tuple(self.leaf * int(np.prod(branching[j:])) for j in range(len(branching) + 1))
+        self.tree = builder.finalize()
+        self.free_slots = list(range(slots - 1, -1, -1))
+        global _trees_built
+        _trees_built += 1
+
+    def fits(self, dim: int, channels: int, dtype, shape: tuple) -> bool:
+        """Whether a free slot of this arena can hold a grid of this kind and shape."""
+        return (bool(self.free_slots) and (self.dim, self.channels, self.dtype) == (dim, channels, dtype)
+                and all(have >= need for have, need in zip(self.slot_shape, shape)))
+
+    def destroy(self) -> None:
+        """Destroy the tree; every grid of this arena becomes invalid."""
+        if self.tree is not None:
+            self.tree.destroy()
+            self.tree = None
+
+
 @dataclass
 class SparseGrid:
-    """A scalar sparse field over a voxel extent, and the SNode tree that owns it."""
+    """A scalar sparse field over a voxel extent: one slot of an arena.
 
-    field: ti.Field
-    tree: object
-    levels: tuple  # the pointer SNodes, top first; the cells of the last are the leaf blocks
-    dim: int
-    channels: int
-    leaf: int
-    key_lo: np.ndarray  # (dim,) int32, key of field index 0
-    shape: tuple  # voxels per axis
+    key_lo is the voxel key of the grid's first voxel; kernels index the shared field
+    with key − field_key_lo, which lands in this slot's range [index_lo, index_hi) on axis 0.
+    """
+
+    arena: Arena
+    slot: int
+    key_lo: np.ndarray  # (dim,) int32
+    voxels: tuple  # voxels per axis the grid covers (≤ the slot's shape)
+
+    @property
+    def field(self):
+        return self.arena.field
+
+    @property
+    def levels(self) -> tuple:
+        """The pointer SNodes, top first; the cells of the last are the leaf blocks."""
+        return self.arena.levels
 
     @property
     def blocks(self):
         """The pointer SNode whose cells are the dense leaf blocks."""
-        return self.levels[-1]
+        return self.arena.levels[-1]
+
+    @property
+    def dim(self) -> int:
+        return self.arena.dim
+
+    @property
+    def channels(self) -> int:
+        return self.arena.channels
+
+    @property
+    def leaf(self) -> int:
+        return self.arena.leaf
+
+    @property
+    def shape(self) -> tuple:
+        """Voxels per axis of this grid."""
+        return self.voxels
+
+    @property
+    def index_lo(self) -> int:
+        return self.slot * self.arena.slot_shape[0]
+
+    @property
+    def index_hi(self) -> int:
+        return self.index_lo + self.arena.slot_shape[0]
+
+    @property
+    def field_key_lo(self) -> np.ndarray:
+        """Key at field index 0: kernels index the field with key − field_key_lo."""
+        shifted = self.key_lo.astype(np.int64).copy()
+        shifted[0] -= self.index_lo
+        return shifted.astype(np.int32)
+
+    @property
+    def index_bounds(self) -> tuple:
+        """(lo, hi) int32 arrays of this slot's field indices per axis, hi exclusive."""
+        lo = np.zeros(self.dim, np.int32)
+        lo[0] = self.index_lo
+        return lo, lo + np.asarray(self.shape, np.int32)
 
     def clear(self) -> None:
-        """Deactivate every block, deepest pointer level first; values read as 0 afterwards."""
+        """Deactivate this grid's blocks, deepest pointer level first; values read as 0 afterwards."""
         with quiet_taichi_log():
             # Taichi's deactivate casts its own block indices and logs a warning when compiling.
-            deactivate_levels(tuple(reversed(self.levels)))
-
-    def destroy(self) -> None:
-        """Destroy the SNode tree now (prefer release_grid, which lets a later grid reuse it)."""
-        if self.tree is not None:
-            self.tree.destroy()
-            self.tree = None
+            deactivate_levels(tuple(reversed(self.arena.levels)), tuple(reversed(self.arena.level_spans)),
+                              self.index_lo, self.index_hi)
 
 
 def grid_shape(dim: int, extent_voxels, leaf: int) -> tuple:
@@ -82,47 +167,19 @@ def grid_shape(dim: int, extent_voxels, leaf: int) -> tuple:
     return tuple(int(-(-int(n) // span) * span) for n in extent_voxels)
 
 
-def build_sparse_grid(dim: int, extent_voxels, key_lo, channels: int, dtype) -> SparseGrid:
-    """Build a sparse scalar field of `channels` values per voxel; no voxel is active yet.
-
-    Args:
-        dim: 2 or 3 spatial axes.
-        extent_voxels: voxels per axis the grid must cover (rounded up to super blocks).
-        key_lo: voxel key of the grid's first voxel on each axis.
-        channels: values per voxel (the last field axis); 0 means no channel axis.
-        dtype: Taichi dtype of the values.
-    """
-    leaf, branching = leaf_block(dim, channels), POINTER_BRANCHING[dim]
-    shape = grid_shape(dim, extent_voxels, leaf)
-    axes = ti.axes(*range(dim + (1 if channels else 0)))
-    chan = (1,) if channels else ()
-    span = leaf * int(np.prod(branching))
-    top_shape = tuple(n // span for n in shape) + chan
-    builder = ti.FieldsBuilder()
-    field = ti.field(dtype)
-    levels = [builder.pointer(axes, top_shape)]
-    for b in branching:
-        levels.append(levels[-1].pointer(axes, (b,) * dim + chan))
-    with quiet_taichi_log():
-        # Taichi suggests power-of-two channel counts; K classes are what they are.
-        levels[-1].dense(axes, (leaf,) * dim + ((channels,) if channels else ())).place(field)
-    tree = builder.finalize()
-    global _trees_built
-    _trees_built += 1
-    return SparseGrid(field=field, tree=tree, levels=tuple(levels), dim=dim, channels=channels,
-                      leaf=leaf, key_lo=np.asarray(key_lo, dtype=np.int32), shape=shape)
-
-
 @ti.kernel
-def deactivate_levels(levels: ti.template()):
-    """Deactivate every cell of each pointer SNode in turn (their nodes are recycled, zeroed)."""
-    for level in ti.static(levels):
-        for I in ti.grouped(level):
-            ti.deactivate(level, I)
+def deactivate_levels(levels: ti.template(), spans: ti.template(), lo: ti.i32, hi: ti.i32):
+    """Deactivate the cells of each pointer SNode in turn whose axis-0 voxel index is in [lo, hi)."""
+    for j in ti.static(range(len(levels))):
+        for I in ti.grouped(levels[j]):
+            start = I[0] * spans[j]
+            if lo <= start and start < hi:
+                ti.deactivate(levels[j], I)
 
 
-# --- the pool of released grids ----------------------------------------------------------
-_pool = []
+# --- the pool of arenas --------------------------------------------------------------------
+SLOTS_PER_ARENA = 8
+_arenas = []
 _trees_built = 0
 
 
@@ -132,48 +189,45 @@ def max_trees() -> int:
 
 
 def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False) -> SparseGrid:
-    """A cleared grid covering extent_voxels from the pool, or a newly built one.
+    """An empty grid covering extent_voxels voxels from key_lo: a free slot of a fitting arena.
 
-    A pooled grid of the same rank, channels and dtype whose shape covers the extent is
-    reused whatever its key_lo (the offset is the caller's, not the tree's). round_up
-    builds power-of-two shapes so that later, larger requests still fit.
+    round_up builds arenas of power-of-two cubes, so that later, larger requests still fit.
     Raises RuntimeError instead of building more trees than max_trees().
     """
-    leaf = leaf_block(dim, channels)
-    needed = grid_shape(dim, extent_voxels, leaf)
-    fitting = [g for g in _pool if (g.dim, g.channels, g.field.dtype) == (dim, channels, dtype)
-               and all(have >= need for have, need in zip(g.shape, needed))]
+    needed = voxels = grid_shape(dim, extent_voxels, leaf_block(dim, channels))
+    fitting = [a for a in _arenas if a.tree is not None and a.fits(dim, channels, dtype, needed)]
     if fitting:
-        grid = min(fitting, key=lambda g: int(np.prod(g.shape, dtype=np.float64)))
-        _pool.remove(grid)
+        arena = min(fitting, key=lambda a: float(np.prod(a.slot_shape, dtype=np.float64)))
     else:
         if _trees_built >= max_trees():
             raise RuntimeError(
                 f"tibki has built {_trees_built} sparse Taichi trees in this process, its limit "
-                f"(TIBKI_MAX_TREES={max_trees()}): Taichi 1.7.x crashes once a process has built about "
-                f"20 field trees (taichi #8750). Destroy maps you no longer need (a destroyed map's tree "
-                f"is reused by the next map of the same rank and classes), or keep fewer alive at once.")
-        if round_up:  # one power-of-two cube, so that a few sizes serve every later request
+                f"(TIBKI_MAX_TREES={max_trees()}): Taichi 1.7.x crashes once a process has built some "
+                f"16-30 field trees (cf. taichi #8750). Each tree holds {SLOTS_PER_ARENA} maps of one rank "
+                f"and class count; destroy maps you no longer need, or use fewer kinds of map at once.")
+        if round_up:
             side = 1 << int(np.ceil(np.log2(max(max(needed), 64))))
             needed = (side,) * dim
-        grid = build_sparse_grid(dim, needed, key_lo, channels, dtype)
-    grid.key_lo = np.asarray(key_lo, dtype=np.int32)
-    return grid
+        arena = Arena(dim, needed, channels, dtype, SLOTS_PER_ARENA)
+        _arenas.append(arena)
+    return SparseGrid(arena=arena, slot=arena.free_slots.pop(), key_lo=np.asarray(key_lo, dtype=np.int32),
+                      voxels=voxels)
 
 
 def release_grid(grid: SparseGrid) -> None:
-    """Clear a grid and keep its tree for reuse by a later grid."""
+    """Clear a grid and give its slot back to the arena."""
     grid.clear()
-    _pool.append(grid)
+    grid.arena.free_slots.append(grid.slot)
 
 
 def trees_built() -> int:
-    """Number of sparse trees this process has built (the pool reuses them)."""
+    """Number of sparse trees this process has built."""
     return _trees_built
 
 
-def free_pool() -> None:
-    """Destroy every pooled tree (Taichi reuses the memory for later trees, never returns it)."""
-    for grid in _pool:
-        grid.destroy()
-    _pool.clear()
+def free_unused_arenas() -> None:
+    """Destroy arenas with no grid in use (Taichi reuses their memory, never returns it)."""
+    for arena in list(_arenas):
+        if len(arena.free_slots) == arena.slots:
+            arena.destroy()
+            _arenas.remove(arena)

@@ -60,3 +60,20 @@ def test_stats_report_the_layout(make_map):
     stats = m.stats()
     assert stats["layout"].startswith("pointer") and stats["observed_voxels"] == 27
     assert stats["active_blocks"] >= 1 and stats["bytes_per_observed_voxel"] > 0
+
+
+def test_many_maps_share_trees_but_not_voxels(make_map):
+    from tibki.kernels.grid import SLOTS_PER_ARENA
+
+    count = SLOTS_PER_ARENA + 3  # spans two arenas
+    maps = [make_map(MapConfig()) for _ in range(count)]
+    for i, m in enumerate(maps):
+        m.insert_training([[0.05 + 0.4 * i, 0.05, 0.05]], [1])
+    maps[2].destroy()  # clearing one slot leaves the others alone
+    for i, m in enumerate(maps):
+        if i == 2:
+            continue
+        table = m.extract()
+        assert np.all(np.abs(table.keys - [4 * i, 0, 0]) <= 2)  # only its own point's ℓ-ball
+        assert table.keys[np.argmax(table.counts[:, 1])].tolist() == [4 * i, 0, 0]
+        assert m.query([[0.05 + 0.4 * ((i + 1) % count), 0.05, 0.05]]).observed.tolist() == [False]

@@ -49,6 +49,7 @@ class BKIMap:
                               f"beyond int32; use a coarser resolution or a smaller extent")
         self._grid = acquire_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32)
         self._key_lo = self._grid.key_lo
+        self._field_key_lo = self._grid.field_key_lo  # what kernels index the shared field with
         self.lo_m = self._key_lo * self.resolution
         self.hi_m = (self._key_lo + np.array(self._grid.shape)) * self.resolution
         margin = cfg.ell + self.resolution  # a training point's ℓ-ball stays inside the grid
@@ -82,14 +83,19 @@ class BKIMap:
 
     @property
     def counts(self) -> ti.Field:
-        """The map's scalar count field, indexed (voxel key − key_lo …, class)."""
+        """The scalar count field (shared by maps of this kind), indexed (voxel key − field_key_lo …, class)."""
         self._require_alive()
         return self._grid.field
 
     @property
     def key_lo(self) -> np.ndarray:
-        """Voxel key of field index 0 on each axis."""
+        """Voxel key of the map's first voxel on each axis."""
         return self._key_lo.copy()
+
+    @property
+    def field_key_lo(self) -> np.ndarray:
+        """Field index of voxel key k is k − field_key_lo (for host kernels that read `counts`)."""
+        return self._field_key_lo.copy()
 
     def _require_alive(self):
         if self._grid is None:
@@ -177,11 +183,11 @@ class BKIMap:
             return
         labels = np.ascontiguousarray(labels, dtype=np.int32)
         if self.config.kernel == "sparse":
-            scatter_kernels.scatter_sparse(self._grid.field, points, labels, self._key_lo, self._inv_res,
+            scatter_kernels.scatter_sparse(self._grid.field, points, labels, self._field_key_lo, self._inv_res,
                                            np.float32(self.config.ell / self.resolution),
                                            np.float32(self.config.sf2))
         else:
-            scatter_kernels.scatter_counting(self._grid.field, points, labels, self._key_lo, self._inv_res)
+            scatter_kernels.scatter_counting(self._grid.field, points, labels, self._field_key_lo, self._inv_res)
         if self.config.keep_training:
             self._training.append((points.copy(), labels.copy()))
             self._bins = None
@@ -191,7 +197,8 @@ class BKIMap:
     def num_observed(self) -> int:
         """Number of voxels that received kernel mass."""
         self._require_alive()
-        return int(extract_kernels.count_observed(self._grid.field, self._grid.blocks, self._grid.leaf))
+        return int(extract_kernels.count_observed(self._grid.field, self._grid.blocks, self._grid.leaf,
+                                                   self._grid.index_lo, self._grid.index_hi))
 
     def extract(self) -> VoxelTable:
         """Every observed voxel: keys, centres, counts, α, probability, variance, state, class."""
@@ -202,7 +209,8 @@ class BKIMap:
         table_f, table_i = np.empty((count, 4), np.float32), np.empty((count, 3), np.int32)
         if count:
             cursor = np.zeros(1, np.int64)
-            extract_kernels.compact_observed(self._grid.field, self._grid.blocks, self._grid.leaf, self._key_lo,
+            extract_kernels.compact_observed(self._grid.field, self._grid.blocks, self._grid.leaf, self._grid.index_lo,
+                                             self._grid.index_hi, self._field_key_lo,
                                              self._priors, *self._thresholds, cursor, keys, counts, table_f, table_i)
         centers = (keys.astype(np.float64) + 0.5) * self.resolution
         return VoxelTable(keys=keys, centers=centers, counts=counts, alpha=counts + self._priors,
@@ -213,7 +221,8 @@ class BKIMap:
         self._require_alive()
         points = np.ascontiguousarray(as_points(points, self.dim, "query points"), dtype=np.float32)
         table_f, table_i = np.empty((len(points), 4), np.float32), np.empty((len(points), 3), np.int32)
-        extract_kernels.query_voxels(self._grid.field, points, self._inv_res, self._key_lo, self._priors,
+        extract_kernels.query_voxels(self._grid.field, points, self._inv_res, self._field_key_lo,
+                                     *self._grid.index_bounds, self._priors,
                                      *self._thresholds, table_f, table_i)
         return Posterior.from_tables(table_f, table_i)
 
@@ -296,7 +305,7 @@ class BKIMap:
         if len(keys) and (np.any(keys < self._key_lo) or np.any(keys >= hi)):
             raise ExtentError(f"voxel keys outside this map's key range {self._key_lo.tolist()} … {(hi - 1).tolist()}")
         if len(keys):
-            scatter_kernels.add_voxel_counts(self._grid.field, keys, counts, self._key_lo)
+            scatter_kernels.add_voxel_counts(self._grid.field, keys, counts, self._field_key_lo)
 
     # --- files ----------------------------------------------------------------------
     def save(self, path) -> None:
@@ -313,7 +322,8 @@ class BKIMap:
     def stats(self) -> dict:
         """Layout and size: observed voxels, active blocks and the bytes they hold."""
         self._require_alive()
-        blocks = int(extract_kernels.count_blocks(self._grid.blocks))
+        blocks = int(extract_kernels.count_blocks(self._grid.blocks, self._grid.leaf, self._grid.index_lo,
+                                                  self._grid.index_hi))
         observed = self.num_observed()
         block_bytes = self._grid.leaf ** self.dim * self.num_class * 4
         return {"layout": "pointer" + ">pointer" * (len(self._grid.levels) - 1) + ">dense", "leaf_block": self._grid.leaf, "dim": self.dim,

@@ -115,7 +115,8 @@ class TrainingBuilder:
         points = np.ascontiguousarray(points, dtype=np.float32)
         labels = np.ascontiguousarray(labels, dtype=np.int32)
         return self._reduce_cells(num_class, lambda mode, sums, label_counts: ds_kernels.visit_points(
-            self._scratch().field, points, labels, mode, self._inv_ds, self._key_lo, sums, label_counts))
+            self._scratch().field, points, labels, mode, self._inv_ds, self._scratch().field_key_lo, sums,
+            label_counts))
 
     def free_samples(self, beam_ends: np.ndarray, origin: np.ndarray) -> np.ndarray:
         """Free-space samples of the beams origin → beam_ends, down-sampled when ds_resolution > 0."""
@@ -124,7 +125,7 @@ class TrainingBuilder:
         no_points = np.zeros((1, self.dim), np.float32)
         if self.ds > 0:
             centroids, _ = self._reduce_cells(1, lambda mode, sums, label_counts: ds_kernels.visit_free_samples(
-                self._scratch().field, beam_ends, origin, fr, mode, self._inv_ds, self._key_lo, sums,
+                self._scratch().field, beam_ends, origin, fr, mode, self._inv_ds, self._scratch().field_key_lo, sums,
                 label_counts, no_offsets, no_points))
             return centroids
         # No down-sampling: count the samples of each beam, then write them all.
@@ -146,7 +147,7 @@ class TrainingBuilder:
         no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, num_labels), np.int32)
         visit(ds_kernels.MARK, no_sums, no_counts)
         counter = np.zeros(1, np.int32)
-        ds_kernels.number_slots(grid.field, counter)
+        ds_kernels.number_slots(grid.field, counter, grid.index_lo, grid.index_hi)
         cells = int(counter[0])
         sums = np.zeros((cells, self.dim), np.float64)
         label_counts = np.zeros((cells, num_labels), np.int32)
