@@ -73,6 +73,18 @@ def finish_centroids(sums: ti.types.ndarray(dtype=ti.f64, ndim=2),
         labels[s] = best
 
 
+@ti.func
+def _free_sample(slots: ti.template(), x, n, b, mode: ti.template(), inv_ds, key_lo: ti.template(),
+                 sums: ti.template(), label_counts: ti.template(), offsets: ti.template(), out: ti.template(),
+                 dim: ti.template()):
+    """Sample n of beam b: stored (WRITE), counted only (COUNT), or visited in the slot grid."""
+    if ti.static(mode == WRITE):
+        for a in ti.static(range(dim)):
+            out[offsets[b] + n, a] = x[a]
+    elif ti.static(mode != COUNT):
+        _visit(slots, x, 0, mode, inv_ds, key_lo, sums, label_counts, dim)
+
+
 @ti.kernel
 def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types.ndarray(dtype=ti.f32, ndim=1),
                        free_res: ti.f32, mode: ti.template(), inv_ds: ti.f32, key_lo: Keys,
@@ -91,29 +103,16 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
         x = ti.Vector([beam_ends[b, a] for a in ti.static(range(dim))])
         length = (x - o).norm()
         direction = (x - o) / ti.max(length, 1e-30)
+        _free_sample(slots, o, 0, b, mode, inv_ds, key_lo, sums, label_counts, offsets, out, dim)
         n = 1
-        if ti.static(mode == WRITE):
-            for a in ti.static(range(dim)):
-                out[offsets[b], a] = o[a]
-        elif ti.static(mode == ACCUMULATE or mode == MARK):
-            _visit(slots, o, 0, mode, inv_ds, key_lo, sums, label_counts, dim)
         d = free_res
         while d < length:
-            pass_point = o + direction * d
-            if ti.static(mode == WRITE):
-                for a in ti.static(range(dim)):
-                    out[offsets[b] + n, a] = pass_point[a]
-            elif ti.static(mode != COUNT):
-                _visit(slots, pass_point, 0, mode, inv_ds, key_lo, sums, label_counts, dim)
+            _free_sample(slots, o + direction * d, n, b, mode, inv_ds, key_lo, sums, label_counts, offsets, out, dim)
             n += 1
             d += free_res
         if length > free_res:
-            end_point = o + direction * (length - free_res)
-            if ti.static(mode == WRITE):
-                for a in ti.static(range(dim)):
-                    out[offsets[b] + n, a] = end_point[a]
-            elif ti.static(mode != COUNT):
-                _visit(slots, end_point, 0, mode, inv_ds, key_lo, sums, label_counts, dim)
+            _free_sample(slots, o + direction * (length - free_res), n, b, mode, inv_ds, key_lo, sums,
+                         label_counts, offsets, out, dim)
             n += 1
         if ti.static(mode == COUNT):
             offsets[b] = n

@@ -1,0 +1,20 @@
+"""The benchmark scripts run end to end at a tiny size (a smoke test: no timing is asserted)."""
+import importlib.util
+from pathlib import Path
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bench_insert_tiny(tmp_path):
+    results = load("bench_insert").main(["--tiny", "--json", str(tmp_path / "r.json")])
+    assert (tmp_path / "r.json").is_file()
+    first = results[0]
+    assert first["training_points"] > 0 and first["voxel_updates_per_point"] > 10
+    assert first["tibki_update_training_points_per_s"] > 0 and first["ratio_update_vs_numpy"] > 0
