@@ -47,12 +47,26 @@ def visit_points(slots: ti.template(), points: Points, labels: Labels, mode: ti.
 
 
 @ti.kernel
-def number_slots(slots: ti.template(), counter: ti.types.ndarray(dtype=ti.i32, ndim=1), lo: ti.i32,
-                 hi: ti.i32):
-    """Number the marked cells with axis-0 index in [lo, hi) 1, 2, … (order varies); counter[0] starts at 0."""
-    for I in ti.grouped(slots):
-        if lo <= I[0] and I[0] < hi and slots[I] != 0:
-            slots[I] = ti.atomic_add(counter[0], 1) + 1
+def number_slots(slots: ti.template(), blocks: ti.template(), leaf: ti.template(),
+                 counter: ti.types.ndarray(dtype=ti.i32, ndim=1), lo: ti.i32, hi: ti.i32):
+    """Number the marked cells of the blocks with axis-0 index in [lo, hi) 1, 2, …; counter[0] starts at 0.
+
+    One atomic per leaf block; the numbering order varies between runs.
+    """
+    dim = ti.static(len(slots.shape))
+    for B in ti.grouped(blocks):
+        start = B[0] * leaf
+        if lo <= start and start < hi:
+            n = 0
+            for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+                if slots[B * leaf + v] != 0:
+                    n += 1
+            if n > 0:
+                next_slot = ti.atomic_add(counter[0], n) + 1
+                for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+                    if slots[B * leaf + v] != 0:
+                        slots[B * leaf + v] = next_slot
+                        next_slot += 1
 
 
 @ti.kernel

@@ -63,9 +63,12 @@ class TrainingBuilder:
     def _cover(self, hits: np.ndarray, origin: np.ndarray) -> None:
         # The scratch grid covers this scan's cells only (free samples lie between origin and hits).
         if self.ds > 0:
-            cells = np.floor(np.vstack([hits, origin[None, :]]).astype(np.float32) * self._inv_ds)
-            self._key_lo = (cells.min(axis=0) - 1).astype(np.int32)
-            self._extent = (cells.max(axis=0) - cells.min(axis=0) + 3).astype(np.int64)
+            # floor(x · inv_ds) is monotonic in x, so the corner cells come from the corner points
+            lo = np.minimum(hits.min(axis=0), origin).astype(np.float32)
+            hi = np.maximum(hits.max(axis=0), origin).astype(np.float32)
+            cell_lo, cell_hi = np.floor(lo * self._inv_ds), np.floor(hi * self._inv_ds)
+            self._key_lo = (cell_lo - 1).astype(np.int32)
+            self._extent = (cell_hi - cell_lo + 3).astype(np.int64)
 
     def _scratch(self) -> SparseGrid:
         # Taken from the pool for one build() only, so every map of this geometry shares one tree.
@@ -147,7 +150,7 @@ class TrainingBuilder:
         no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, num_labels), np.int32)
         visit(ds_kernels.MARK, no_sums, no_counts)
         counter = np.zeros(1, np.int32)
-        ds_kernels.number_slots(grid.field, counter, grid.index_lo, grid.index_hi)
+        ds_kernels.number_slots(grid.field, grid.blocks, grid.leaf, counter, grid.index_lo, grid.index_hi)
         cells = int(counter[0])
         sums = np.zeros((cells, self.dim), np.float64)
         label_counts = np.zeros((cells, num_labels), np.int32)
