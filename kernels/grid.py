@@ -77,7 +77,8 @@ class Arena:
 
     def fits(self, dim: int, channels: int, dtype, shape: tuple) -> bool:
         """Whether a free slot of this arena can hold a grid of this kind and shape."""
-        return (bool(self.free_slots) and (self.dim, self.channels, self.dtype) == (dim, channels, dtype)
+        kind = (self.dim, self.channels, self.dtype, self.leaf)
+        return (bool(self.free_slots) and kind == (dim, channels, dtype, leaf_block(dim, channels))
                 and all(have >= need for have, need in zip(self.slot_shape, shape)))
 
     def destroy(self) -> None:
