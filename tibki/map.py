@@ -212,9 +212,8 @@ class BKIMap:
             extract_kernels.compact_observed(self._grid.field, self._grid.blocks, self._grid.leaf, self._grid.index_lo,
                                              self._grid.index_hi, self._field_key_lo,
                                              self._priors, *self._thresholds, cursor, keys, counts, table_f, table_i)
-        centers = (keys.astype(np.float64) + 0.5) * self.resolution
-        return VoxelTable(keys=keys, centers=centers, counts=counts, alpha=counts + self._priors,
-                          posterior=Posterior.from_tables(table_f, table_i))
+        return VoxelTable(keys=keys, counts=counts, posterior=Posterior.from_tables(table_f, table_i),
+                          resolution=self.resolution, priors=self._priors)
 
     def query(self, points) -> Posterior:
         """Posterior of the voxel that holds each point (points outside the extent: prior, unobserved)."""

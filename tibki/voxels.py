@@ -36,16 +36,29 @@ class Posterior:
 
 @dataclass
 class VoxelTable:
-    """Every observed voxel of a map: integer keys, centres, pseudocounts and posterior."""
+    """Every observed voxel of a map: integer keys, pseudocounts and posterior.
+
+    centers and alpha are computed on first use, so extracting 10^7 voxels stays cheap.
+    """
 
     keys: np.ndarray  # (M, dim) int32; voxel key k covers [k·res, (k+1)·res)
-    centers: np.ndarray  # (M, dim) float64, (key + 0.5)·resolution
     counts: np.ndarray  # (M, K) float32 kernel mass received, without priors
-    alpha: np.ndarray  # (M, K) float32 Dirichlet parameters, counts + priors
     posterior: Posterior
+    resolution: float
+    priors: np.ndarray  # (K,) float32
 
     def __len__(self) -> int:
         return len(self.keys)
+
+    @property
+    def centers(self) -> np.ndarray:
+        """(M, dim) float64 voxel centres, (key + 0.5)·resolution."""
+        return (self.keys + 0.5) * self.resolution
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """(M, K) float32 Dirichlet parameters, counts + priors."""
+        return self.counts + self.priors
 
     def __getattr__(self, name):
         # prob, var, state, label, … straight from the posterior
@@ -57,4 +70,4 @@ class VoxelTable:
         """The same voxels in lexicographic key order (extraction order varies between runs)."""
         order = np.lexsort(self.keys.T[::-1])
         post = Posterior(**{k: v[order] for k, v in vars(self.posterior).items()})
-        return VoxelTable(self.keys[order], self.centers[order], self.counts[order], self.alpha[order], post)
+        return VoxelTable(self.keys[order], self.counts[order], post, self.resolution, self.priors)
