@@ -154,6 +154,7 @@ def sim_structured_scans():
 
 
 def main(args=None) -> list:
+    """Run every workload, print the table, optionally write JSON; return the rows."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tiny", action="store_true", help="smoke-test sizes")
     parser.add_argument("--threads", type=int, default=2)

@@ -17,6 +17,7 @@ from tibki.synthetic import synthetic_scan
 
 
 def main(args=None) -> list:
+    """Measure each leaf size, print the table, return the rows."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tiny", action="store_true")
     parser.add_argument("--threads", type=int, default=2)

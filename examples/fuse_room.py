@@ -40,6 +40,7 @@ def wall_check(bki_map: tibki.BKIMap, world: RoomWorld) -> dict:
 
 
 def main(args=None) -> None:
+    """Fuse the drive into the three maps, print the table, write the maps."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("-o", "--outdir", default="results/fuse_room")
     parser.add_argument("--scans", type=int, default=6)

@@ -103,6 +103,7 @@ class SparseGrid:
 
     @property
     def field(self):
+        """The arena's scalar field (shared by the grids of the arena)."""
         return self.arena.field
 
     @property
@@ -117,14 +118,17 @@ class SparseGrid:
 
     @property
     def dim(self) -> int:
+        """Spatial axes, 2 or 3."""
         return self.arena.dim
 
     @property
     def channels(self) -> int:
+        """Values per voxel (0: no channel axis)."""
         return self.arena.channels
 
     @property
     def leaf(self) -> int:
+        """Voxels per axis of a leaf block."""
         return self.arena.leaf
 
     @property
@@ -134,10 +138,12 @@ class SparseGrid:
 
     @property
     def index_lo(self) -> int:
+        """First axis-0 field index of this grid's slot."""
         return self.slot * self.arena.slot_shape[0]
 
     @property
     def index_hi(self) -> int:
+        """One past the last axis-0 field index of this grid's slot."""
         return self.index_lo + self.arena.slot_shape[0]
 
     @property
