@@ -1,7 +1,7 @@
 """Leaf block size of the sparse grid, by measurement: scatter rate and bytes per observed voxel.
 
 Runs the same training points (one simulated 64 × 2048 LiDAR scan, 0.1 m, ℓ 0.2) into maps
-whose 3-D leaf blocks are 4³ and 8³ voxels (16³ would exceed the 4 KB node size that keeps
+whose 3-D leaf blocks are 4³ and 8³ voxels (16³ would exceed the 8 KB node size that keeps
 Taichi 1.7.4 stable, see kernels/grid.py).
 
     python benchmarks/bench_layout.py [--tiny] [--threads 2]

@@ -18,13 +18,13 @@ import taichi as ti
 
 # Branching of the pointer levels above the leaf blocks, by dimension (64-byte pointer nodes).
 POINTER_BRANCHING = {2: (2, 2, 2, 2), 3: (2, 2, 2, 2)}
-# Largest leaf block (voxels per axis) by dimension; smaller ones keep a block ≤ 4 KB for many classes.
+# Largest leaf block (voxels per axis) by dimension; smaller ones keep a block within 8 KB for many classes.
 MAX_LEAF_BLOCK = {2: 16, 3: 8}
-LEAF_BLOCK_BYTES = 4096
+LEAF_BLOCK_BYTES = 8192
 
 
 def leaf_block(dim: int, channels: int, itemsize: int = 4) -> int:
-    """Voxels per axis of a leaf block: the largest power of two ≤ MAX_LEAF_BLOCK within 4 KB."""
+    """Voxels per axis of a leaf block: the largest power of two ≤ MAX_LEAF_BLOCK within 8 KB."""
     leaf = MAX_LEAF_BLOCK[dim]
     while leaf > 2 and leaf ** dim * max(channels, 1) * itemsize > LEAF_BLOCK_BYTES:
         leaf //= 2
