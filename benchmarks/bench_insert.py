@@ -138,19 +138,13 @@ def _updates_per_point(points, config) -> float:
 
 
 def sim_structured_scans():
-    """The 12 sim_structured scans as (points, origin), or None without ../shared or pypcd4."""
+    """The 12 sim_structured scans as (points, origin), or None without ../shared."""
+    from tibki.readers import PcdFolder
+
     folder = SHARED / "data" / "sim_structured"
-    try:
-        from pypcd4 import PointCloud
-    except ImportError:
-        return None
     if not folder.is_dir():
         return None
-    scans = []
-    for i in range(1, 13):
-        cloud = PointCloud.from_path(folder / f"sim_structured_{i}.pcd")
-        scans.append((cloud.numpy()[:, :3], np.array(cloud.metadata.viewpoint[:3])))
-    return scans
+    return [(scan.points, scan.origin) for scan in PcdFolder(folder)]
 
 
 def main(args=None) -> list:

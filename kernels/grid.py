@@ -16,6 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
+# Node sizes matter too (measured): with 16-40 KB pointer or leaf nodes a process crashed after
+# 8-30 trees; with 64-byte pointer nodes and leaf blocks within 8 KB, 60 maps alive at once and
+# 100 made and destroyed in turn ran clean.
 # Branching of the pointer levels above the leaf blocks, by dimension (64-byte pointer nodes).
 POINTER_BRANCHING = {2: (2, 2, 2, 2), 3: (2, 2, 2, 2)}
 # Largest leaf block (voxels per axis) by dimension; smaller ones keep a block within 8 KB for many classes.

@@ -7,14 +7,14 @@ import pytest
 
 from conftest import require_data, require_reference
 from tibki import FREE, OCCUPIED, UNKNOWN, preset
+from tibki.readers import PcdFolder
 
 STATES = {"FREE": FREE, "OCCUPIED": OCCUPIED, "UNKNOWN": UNKNOWN}
 
 
 def read_scan(index):
-    pypcd4 = pytest.importorskip("pypcd4")
-    cloud = pypcd4.PointCloud.from_path(require_data("sim_structured", f"sim_structured_{index}.pcd"))
-    return cloud.numpy()[:, :3], np.array(cloud.metadata.viewpoint[:3])
+    scan = PcdFolder.read(require_data("sim_structured", f"sim_structured_{index}.pcd"))
+    return scan.points, scan.origin
 
 
 def read_csv(path):

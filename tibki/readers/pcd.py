@@ -1,0 +1,71 @@
+"""Folders of PCD files as the original BGKOctoMap data uses them.
+
+Points are in the world frame; the sensor pose is the VIEWPOINT header (tx ty tz qw qx qy qz).
+An optional per-point field `label` becomes the scan's labels. Read with pypcd4 (ascii,
+binary and binary_compressed).
+"""
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ScanError
+from .scan import Scan
+
+
+def _natural_key(path: Path):
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
+def quaternion_pose(viewpoint) -> np.ndarray:
+    """4×4 pose from a PCD VIEWPOINT (tx ty tz qw qx qy qz)."""
+    tx, ty, tz, qw, qx, qy, qz = (float(v) for v in viewpoint)
+    norm = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz) or 1.0
+    qw, qx, qy, qz = qw / norm, qx / norm, qy / norm, qz / norm
+    pose = np.eye(4)
+    pose[:3, :3] = [[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+                    [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+                    [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)]]
+    pose[:3, 3] = [tx, ty, tz]
+    return pose
+
+
+class PcdFolder:
+    """The *.pcd files of a folder in natural order (scan_2 before scan_10), as Scans."""
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise ScanError(f"PCD folder '{self.folder}' does not exist")
+        self.files = sorted(self.folder.glob("*.pcd"), key=_natural_key)
+        if not self.files:
+            raise ScanError(f"PCD folder '{self.folder}' holds no .pcd files")
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, index: int) -> Scan:
+        return self.read(self.files[index])
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    @staticmethod
+    def read(path) -> Scan:
+        """One PCD file as a world-frame Scan; a bad file raises ScanError naming it."""
+        from pypcd4 import PointCloud
+
+        path = Path(path)
+        try:
+            cloud = PointCloud.from_path(path)
+            fields = list(cloud.fields)
+            data = cloud.numpy()
+        except Exception as exc:  # pypcd4 raises many types for corrupt files
+            raise ScanError(f"cannot read PCD file '{path}': {exc}") from None
+        missing = [f for f in "xyz" if f not in fields]
+        if missing:
+            raise ScanError(f"PCD file '{path}' lacks field(s) {missing}; it has {fields}")
+        points = data[:, [fields.index(f) for f in "xyz"]].astype(np.float32)
+        labels = data[:, fields.index("label")].astype(np.int64) if "label" in fields else None
+        return Scan(points=points, pose=quaternion_pose(cloud.metadata.viewpoint), labels=labels,
+                    world_frame=True, source=str(path))

@@ -1,0 +1,34 @@
+"""The one record every reader yields."""
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+
+@dataclass
+class Scan:
+    """One range scan.
+
+    points: (N, dim) float32, in the world frame when `world_frame`, else in the sensor frame;
+    pose: (dim+1)×(dim+1) sensor-to-world transform; labels: (N,) ints or None;
+    timestamp: seconds; source: where it came from (file name), for error messages.
+    """
+
+    points: np.ndarray
+    pose: np.ndarray
+    labels: Optional[np.ndarray] = None
+    timestamp: float = 0.0
+    world_frame: bool = True
+    source: str = ""
+
+    @property
+    def origin(self) -> np.ndarray:
+        """Sensor origin in the world frame."""
+        dim = self.pose.shape[0] - 1
+        return self.pose[:dim, dim].copy()
+
+    def insert_into(self, bki_map, **kwargs):
+        """Fuse this scan into a map; returns its ScanStats."""
+        if self.world_frame:
+            return bki_map.insert_scan(self.points, origin=self.origin, labels=self.labels, **kwargs)
+        return bki_map.insert_scan(self.points, pose=self.pose, labels=self.labels, **kwargs)
