@@ -77,3 +77,11 @@ def test_many_maps_share_trees_but_not_voxels(make_map):
         assert np.all(np.abs(table.keys - [4 * i, 0, 0]) <= 2)  # only its own point's ℓ-ball
         assert table.keys[np.argmax(table.counts[:, 1])].tolist() == [4 * i, 0, 0]
         assert m.query([[0.05 + 0.4 * ((i + 1) % count), 0.05, 0.05]]).observed.tolist() == [False]
+
+
+def test_tree_limit_is_a_clear_error_not_a_crash():
+    code = ("import tibki\ntibki.init('cpu')\na = tibki.BKIMap(tibki.MapConfig())\n"
+            "try:\n    tibki.BKIMap(tibki.MapConfig(num_class=3))\nexcept RuntimeError as e:\n    print(e)\n")
+    env = {**__import__("os").environ, "TIBKI_MAX_TREES": "1"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert "TIBKI_MAX_TREES=1" in out.stdout and "destroy maps" in out.stdout
