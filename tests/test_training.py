@@ -106,3 +106,12 @@ def test_2d_scan_with_pose(make_map):
     train = m.training_from_scan([[2.5, 0.0]], pose=pose)
     np.testing.assert_allclose(train.points[train.labels == 1], [[5.5, 4.0]])
     assert train.stats.free == 4  # origin, d = 1, 2, and l − r = 1.5
+
+
+def test_free_beams_carve_free_space_only(make_map):
+    m = make_map(MapConfig(ds_resolution=-1, free_resolution=0.5, max_range=2.0))
+    train = m.training_from_scan(np.empty((0, 3)), origin=[0, 0, 0], free_beams=[[0.0, 5.0, 0.0]])
+    assert train.stats.free_beams == 1 and train.stats.hits == 0 and np.all(train.labels == 0)
+    assert np.max(train.points[:, 1]) == pytest.approx(1.5)  # cut at max_range 2: 0.5, 1, 1.5, 1.5
+    with pytest.raises(Exception, match="empty"):
+        m.training_from_scan(np.empty((0, 3)), origin=[0, 0, 0])

@@ -102,7 +102,8 @@ class BKIMap:
             raise RuntimeError("this map has been destroyed")
 
     # --- input ---------------------------------------------------------------------
-    def insert_scan(self, points, origin=None, pose=None, labels=None, out_of_extent: str = "raise") -> ScanStats:
+    def insert_scan(self, points, origin=None, pose=None, labels=None, out_of_extent: str = "raise",
+                    free_beams=None) -> ScanStats:
         """Fuse one range scan.
 
         Args:
@@ -112,30 +113,42 @@ class BKIMap:
             pose: sensor pose (with sensor-frame points); its translation is the origin.
             labels: (N,) classes 1 … K−1 of the hits; required for semantic maps (K > 2).
             out_of_extent: "raise" (default) or "drop" hits outside the map's extent.
+            free_beams: (M, dim) ends of beams without a return (same frame as points): free
+                space along them, no hit; cut at max_range when one is set.
         Returns:
             ScanStats: points in, dropped by reason, hits and free samples inserted.
         """
         self._require_alive()
         training = self.training_from_scan(points, origin=origin, pose=pose, labels=labels,
-                                           out_of_extent=out_of_extent)
+                                           out_of_extent=out_of_extent, free_beams=free_beams)
         self._scatter(training.points, training.labels)
         self.scans_inserted += 1
         return training.stats
 
     def training_from_scan(self, points, origin=None, pose=None, labels=None,
-                           out_of_extent: str = "raise") -> TrainingSet:
+                           out_of_extent: str = "raise", free_beams=None) -> TrainingSet:
         """The training set insert_scan would fuse, without touching the map."""
         self._require_alive()
         if out_of_extent not in OUT_OF_EXTENT:
             raise ValueError(f"out_of_extent must be one of {OUT_OF_EXTENT}, got {out_of_extent!r}")
-        points = as_points(points, self.dim)
+        if free_beams is not None and len(free_beams):
+            free_beams = as_points(free_beams, self.dim, "free_beams")
+            if np.size(points) == 0:
+                points = np.empty((0, self.dim), np.float32)
+            else:
+                points = as_points(points, self.dim)
+        else:
+            free_beams = None
+            points = as_points(points, self.dim)
         if (origin is None) == (pose is None):
             raise ScanError("give exactly one of origin (world-frame points) or pose (sensor-frame points)")
         if pose is not None:
             points, origin = apply_pose(points, pose, self.dim)
+            if free_beams is not None:
+                free_beams, _ = apply_pose(free_beams, pose, self.dim)
         origin = as_origin(origin, self.dim)
         if labels is None:
-            if self.num_class > 2:
+            if self.num_class > 2 and len(points):
                 raise ScanError(f"a semantic map (num_class = {self.num_class}) needs labels for every point")
             labels = np.ones(len(points), np.int32)
         labels = as_labels(labels, len(points), 1, self.num_class)
@@ -143,6 +156,8 @@ class BKIMap:
             raise ExtentError(f"sensor origin {origin.tolist()} lies outside the map extent "
                               f"{self.lo_m.tolist()} … {self.hi_m.tolist()} m")
         stats = ScanStats(points_in=len(points))
+        if free_beams is not None:
+            free_beams = self._keep_free_beams(free_beams, out_of_extent, stats)
         finite = np.all(np.isfinite(points), axis=1)
         stats.dropped_nonfinite = int((~finite).sum())
         points, labels = points[finite], labels[finite]
@@ -155,7 +170,21 @@ class BKIMap:
                                   f"pass out_of_extent='drop' to count and drop them")
             stats.dropped_out_of_extent = int((~inside).sum())
             points, labels = points[inside], labels[inside]
-        return self._builder.build(np.ascontiguousarray(points, dtype=np.float32), origin, labels, stats)
+        return self._builder.build(np.ascontiguousarray(points, dtype=np.float32), origin, labels, stats,
+                                   free_beams)
+
+    def _keep_free_beams(self, free_beams, out_of_extent: str, stats: ScanStats) -> np.ndarray:
+        finite = np.all(np.isfinite(free_beams), axis=1)
+        stats.dropped_nonfinite += int((~finite).sum())
+        free_beams = free_beams[finite]
+        inside = self._inside(free_beams)
+        if not inside.all():
+            if out_of_extent == "raise":
+                raise ExtentError(f"{int((~inside).sum())} free beam end(s) lie outside the map extent "
+                                  f"{self._inner_lo.tolist()} … {self._inner_hi.tolist()} m; pass "
+                                  f"out_of_extent='drop' to count and drop them")
+            stats.dropped_out_of_extent += int((~inside).sum())
+        return np.ascontiguousarray(free_beams[inside], dtype=np.float32)
 
     def insert_training(self, points, labels, out_of_extent: str = "raise") -> int:
         """Fuse ready training points with classes 0 … K−1 (0 = free space); returns how many."""

@@ -26,6 +26,7 @@ class ScanStats:
     dropped_max_range: int = 0
     hits: int = 0
     free: int = 0
+    free_beams: int = 0  # beams without a return, used as free space only
 
     @property
     def training_points(self) -> int:
@@ -36,7 +37,8 @@ class ScanStats:
         """Counts by name."""
         return {"points_in": self.points_in, "dropped_nonfinite": self.dropped_nonfinite,
                 "dropped_out_of_extent": self.dropped_out_of_extent,
-                "dropped_max_range": self.dropped_max_range, "hits": self.hits, "free": self.free}
+                "dropped_max_range": self.dropped_max_range, "hits": self.hits, "free": self.free,
+                "free_beams": self.free_beams}
 
 
 @dataclass
@@ -84,16 +86,22 @@ class TrainingBuilder:
             self._grid = None
 
     # --- the recipe -------------------------------------------------------------
-    def build(self, hits: np.ndarray, origin: np.ndarray, labels: np.ndarray, stats: ScanStats) -> TrainingSet:
-        """Training set of finite, in-extent hits (N, dim) float32 seen from origin (dim,)."""
+    def build(self, hits: np.ndarray, origin: np.ndarray, labels: np.ndarray, stats: ScanStats,
+              free_beams: np.ndarray = None) -> TrainingSet:
+        """Training set of finite, in-extent hits (N, dim) float32 seen from origin (dim,).
+
+        free_beams (M, dim) are ends of beams without a return: free space only, cut at max_range.
+        """
+        if free_beams is None:
+            free_beams = np.empty((0, self.dim), np.float32)
         try:
-            return self._build(hits, origin, labels, stats)
+            return self._build(hits, origin, labels, stats, free_beams.astype(np.float32))
         finally:
             self.destroy()
 
-    def _build(self, hits, origin, labels, stats) -> TrainingSet:
+    def _build(self, hits, origin, labels, stats, free_beams) -> TrainingSet:
         cfg = self.config
-        self._cover(hits, origin)
+        self._cover(np.concatenate([hits, free_beams]), origin)
         if self.ds > 0:
             hits, labels = self.downsample(hits, labels, cfg.num_class)
         origin32 = origin.astype(np.float32)
@@ -106,7 +114,13 @@ class TrainingBuilder:
                 unit = (hits[far] - origin32) / ranges[far, None]
                 far_ends = (origin32 + unit * np.float32(cfg.max_range)).astype(np.float32)
             hits, labels = hits[~far], labels[~far]
-        beams = np.ascontiguousarray(np.concatenate([hits, far_ends]), dtype=np.float32)
+        if len(free_beams) and cfg.max_range > 0:
+            offsets = free_beams - origin32
+            lengths = np.linalg.norm(offsets, axis=1, keepdims=True)
+            scale = np.minimum(1.0, cfg.max_range / np.maximum(lengths, 1e-30))
+            free_beams = (origin32 + offsets * scale).astype(np.float32)
+        stats.free_beams = len(free_beams)
+        beams = np.ascontiguousarray(np.concatenate([hits, far_ends, free_beams]), dtype=np.float32)
         free = self.free_samples(beams, origin32) if len(beams) else np.empty((0, self.dim), np.float32)
         stats.hits, stats.free = len(hits), len(free)
         points = np.concatenate([hits, free]).astype(np.float32)

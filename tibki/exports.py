@@ -1,0 +1,158 @@
+"""Exports of a map's observed voxels: CSV, PLY (open3d), OctoMap .bt (pyoctomap), PNG (matplotlib)."""
+from pathlib import Path
+
+import numpy as np
+
+from .kernels.posterior import OCCUPIED, STATE_NAMES
+from .mapfile import atomic_write
+
+FORMATS = ("csv", "ply", "bt", "png")
+
+
+def export_map(bki_map, fmt: str, path, color_by: str = "height") -> Path:
+    """Write the map as `fmt` (csv, ply, bt, png) to path; returns the path."""
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown export format {fmt!r}; choose one of {FORMATS}")
+    path = Path(path)
+    writer = {"csv": to_csv, "ply": to_ply, "bt": to_bt, "png": to_png}[fmt]
+    if fmt == "ply":
+        writer(bki_map, path, color_by=color_by)
+    else:
+        writer(bki_map, path)
+    return path
+
+
+def to_csv(bki_map, path) -> None:
+    """CSV of observed voxel centres: x,y,z,prob,var,state,class (z = 0 for 2-D maps)."""
+    table = bki_map.extract().sorted()
+    centers = table.centers
+    if centers.shape[1] == 2:
+        centers = np.column_stack([centers, np.zeros(len(centers))])
+    states = np.array(STATE_NAMES)[table.state]
+    lines = ["x,y,z,prob,var,state,class"]
+    lines += [f"{x:.4f},{y:.4f},{z:.4f},{p:.6g},{v:.6g},{s},{c}" for (x, y, z), p, v, s, c in
+              zip(centers, table.prob, table.var, states, table.label)]
+    text = ("\n".join(lines) + "\n").encode()
+    atomic_write(path, lambda handle: handle.write(text))
+
+
+def _colors(table, color_by: str) -> np.ndarray:
+    import matplotlib
+
+    if color_by == "height":
+        z = table.centers[:, -1]
+        value = (z - z.min()) / max(float(np.ptp(z)), 1e-9)
+        return matplotlib.colormaps["viridis"](value)[:, :3]
+    if color_by == "variance":
+        return matplotlib.colormaps["magma"](table.var / max(float(table.var.max()), 1e-12))[:, :3]
+    if color_by == "class":
+        return matplotlib.colormaps["tab20"](table.label % 20)[:, :3]
+    raise ValueError(f"color_by must be height, class or variance, got {color_by!r}")
+
+
+def to_ply(bki_map, path, color_by: str = "height") -> None:
+    """PLY point cloud of the occupied voxel centres, coloured by height, class or variance."""
+    import open3d as o3d
+
+    table = bki_map.extract()
+    occupied = table.state == OCCUPIED
+    centers = table.centers[occupied]
+    if centers.shape[1] == 2:
+        centers = np.column_stack([centers, np.zeros(len(centers))])
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centers))
+    if occupied.any():
+        sub = type(table)(table.keys[occupied], table.counts[occupied],
+                          type(table.posterior)(**{k: v[occupied] for k, v in vars(table.posterior).items()}),
+                          table.resolution, table.priors)
+        cloud.colors = o3d.utility.Vector3dVector(_colors(sub, color_by))
+    tmp = Path(path).with_name(f".{Path(path).name}.tmp.ply")
+    try:
+        if not o3d.io.write_point_cloud(str(tmp), cloud):
+            raise OSError(f"open3d could not write '{path}'")
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def to_bt(bki_map, path) -> None:
+    """OctoMap binary tree of every observed voxel (log-odds of its occupancy probability), pruned.
+
+    The .bt format keeps the maximum-likelihood state of each leaf, so octovis and ROS OctoMap
+    tools read occupied and free space; the map's resolution becomes the tree's resolution.
+    """
+    import pyoctomap
+
+    if bki_map.dim != 3:
+        raise ValueError("OctoMap .bt export needs a 3-D map")
+    table = bki_map.extract()
+    tree = pyoctomap.OcTree(bki_map.resolution)
+    tree.setClampingThresMin(1e-6)
+    tree.setClampingThresMax(1 - 1e-6)
+    prob = np.clip(table.prob.astype(np.float64), 1e-6, 1 - 1e-6)
+    log_odds = np.log(prob / (1 - prob))
+    for center, value in zip(table.centers, log_odds):
+        tree.updateNode(center, float(value), True)
+    tree.updateInnerOccupancy()
+    tree.prune()
+    tmp = Path(path).with_name(f".{Path(path).name}.tmp.bt")
+    try:
+        if not tree.writeBinary(str(tmp)):
+            raise OSError(f"pyoctomap could not write '{path}'")
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def to_png(bki_map, path) -> None:
+    """2-D maps: occupancy and variance side by side; 3-D maps: top-down view and height slices."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    table = bki_map.extract()
+    keys, res = table.keys, bki_map.resolution
+    lo = keys.min(axis=0) if len(keys) else np.zeros(bki_map.dim, int)
+    hi = keys.max(axis=0) + 1 if len(keys) else np.ones(bki_map.dim, int)
+    extent = [lo[0] * res, hi[0] * res, lo[1] * res, hi[1] * res]
+
+    def raster(values, mask=None, fill=np.nan):
+        image = np.full((hi[1] - lo[1], hi[0] - lo[0]), fill)
+        sel = slice(None) if mask is None else mask
+        image[keys[sel, 1] - lo[1], keys[sel, 0] - lo[0]] = values[sel]
+        return image
+
+    if bki_map.dim == 2:
+        fig, axes = plt.subplots(1, 2, figsize=(12, 6))
+        panels = [(raster(table.prob, fill=0.5), "occupancy probability", "gray_r", (0, 1)),
+                  (raster(table.var, fill=np.nan), "variance", "viridis", None)]
+    else:
+        occupied = table.state == OCCUPIED
+        top = np.full((hi[1] - lo[1], hi[0] - lo[0]), np.nan)
+        if occupied.any():
+            order = np.argsort(keys[occupied, 2])  # highest occupied voxel of each column wins
+            k = keys[occupied][order]
+            top[k[:, 1] - lo[1], k[:, 0] - lo[0]] = (k[:, 2] + 0.5) * res
+        levels = np.linspace(lo[2], hi[2] - 1, 5)[1:4].astype(int)
+        fig, axes = plt.subplots(1, 4, figsize=(20, 5))
+        panels = [(top, "top-down: height of highest occupied voxel (m)", "viridis", None)]
+        for level in levels:
+            at = keys[:, 2] == level
+            panels.append((raster(table.prob, at, fill=np.nan), f"p(occupied) at z = {(level + 0.5) * res:.2f} m",
+                           "gray_r", (0, 1)))
+    for ax, (image, title, cmap, limits) in zip(np.atleast_1d(axes), panels):
+        shown = ax.imshow(image, origin="lower", extent=extent, cmap=cmap,
+                          vmin=None if limits is None else limits[0], vmax=None if limits is None else limits[1])
+        ax.set_title(title)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        fig.colorbar(shown, ax=ax, shrink=0.8)
+    fig.tight_layout()
+
+    def write(handle):
+        fig.savefig(handle, format="png", dpi=100)
+
+    atomic_write(path, write)
+    plt.close(fig)
