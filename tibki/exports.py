@@ -93,8 +93,7 @@ def to_bt(bki_map, path) -> None:
     log_odds = np.log(prob / (1 - prob))
     for center, value in zip(table.centers, log_odds):
         tree.updateNode(center, float(value), True)
-    tree.updateInnerOccupancy()
-    tree.prune()
+    tree.updateInnerOccupancy()  # writeBinary converts to maximum likelihood and prunes
     tmp = Path(path).with_name(f".{Path(path).name}.tmp.bt")
     try:
         if not tree.writeBinary(str(tmp)):
@@ -143,7 +142,9 @@ def to_png(bki_map, path) -> None:
             panels.append((raster(table.prob, at, fill=np.nan), f"p(occupied) at z = {(level + 0.5) * res:.2f} m",
                            "gray_r", (0, 1)))
     for ax, (image, title, cmap, limits) in zip(np.atleast_1d(axes), panels):
-        shown = ax.imshow(image, origin="lower", extent=extent, cmap=cmap,
+        colormap = matplotlib.colormaps[cmap].copy()
+        colormap.set_bad("#d8e2ec")  # unobserved
+        shown = ax.imshow(image, origin="lower", extent=extent, cmap=colormap,
                           vmin=None if limits is None else limits[0], vmax=None if limits is None else limits[1])
         ax.set_title(title)
         ax.set_xlabel("x (m)")

@@ -10,22 +10,20 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScanError
+from .poses import quaternion_matrix
 from .scan import Scan
 
 
-def _natural_key(path: Path):
+def natural_key(path: Path):
+    """Sort key that puts scan_2 before scan_10."""
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
 
 def quaternion_pose(viewpoint) -> np.ndarray:
     """4×4 pose from a PCD VIEWPOINT (tx ty tz qw qx qy qz)."""
     tx, ty, tz, qw, qx, qy, qz = (float(v) for v in viewpoint)
-    norm = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz) or 1.0
-    qw, qx, qy, qz = qw / norm, qx / norm, qy / norm, qz / norm
     pose = np.eye(4)
-    pose[:3, :3] = [[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
-                    [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
-                    [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)]]
+    pose[:3, :3] = quaternion_matrix(qw, qx, qy, qz)
     pose[:3, 3] = [tx, ty, tz]
     return pose
 
@@ -37,7 +35,7 @@ class PcdFolder:
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise ScanError(f"PCD folder '{self.folder}' does not exist")
-        self.files = sorted(self.folder.glob("*.pcd"), key=_natural_key)
+        self.files = sorted(self.folder.glob("*.pcd"), key=natural_key)
         if not self.files:
             raise ScanError(f"PCD folder '{self.folder}' holds no .pcd files")
 
@@ -49,6 +47,10 @@ class PcdFolder:
 
     def __iter__(self):
         return (self[i] for i in range(len(self)))
+
+    def source_of(self, index: int) -> str:
+        """The file of scan `index`."""
+        return str(self.files[index])
 
     @staticmethod
     def read(path) -> Scan:

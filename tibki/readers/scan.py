@@ -11,7 +11,8 @@ class Scan:
 
     points: (N, dim) float32, in the world frame when `world_frame`, else in the sensor frame;
     pose: (dim+1)×(dim+1) sensor-to-world transform; labels: (N,) ints or None;
-    timestamp: seconds; source: where it came from (file name), for error messages.
+    timestamp: seconds; source: where it came from (file name), for error messages;
+    free_beams: ends of beams that returned nothing, used as free space only.
     """
 
     points: np.ndarray
@@ -20,6 +21,7 @@ class Scan:
     timestamp: float = 0.0
     world_frame: bool = True
     source: str = ""
+    free_beams: Optional[np.ndarray] = None  # ends of beams without a return (same frame as points)
 
     @property
     def origin(self) -> np.ndarray:
@@ -29,6 +31,5 @@ class Scan:
 
     def insert_into(self, bki_map, **kwargs):
         """Fuse this scan into a map; returns its ScanStats."""
-        if self.world_frame:
-            return bki_map.insert_scan(self.points, origin=self.origin, labels=self.labels, **kwargs)
-        return bki_map.insert_scan(self.points, pose=self.pose, labels=self.labels, **kwargs)
+        frame = {"origin": self.origin} if self.world_frame else {"pose": self.pose}
+        return bki_map.insert_scan(self.points, labels=self.labels, free_beams=self.free_beams, **frame, **kwargs)

@@ -1,0 +1,113 @@
+"""KITTI odometry and SemanticKITTI sequences.
+
+A sequence folder holds velodyne/NNNNNN.bin (float32 x y z intensity), calib.txt (its `Tr`
+row maps LiDAR to camera 0) and poses.txt (camera-0 poses, 3×4 rows; also found at
+../../poses/NN.txt). The LiDAR pose in the first LiDAR frame is Tr⁻¹ · P · Tr.
+SemanticKITTI adds labels/NNNNNN.label (uint32; the lower 16 bits are the class) or a
+predictions/ folder of the same form, mapped to training ids by the label-map YAML's
+`learning_map`. Points whose training id is 0 (unlabelled) are left out of semantic scans.
+"""
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..errors import ScanError
+from .pcd import natural_key
+from .poses import read_kitti_poses
+from .scan import Scan
+
+
+def read_calib_tr(path) -> np.ndarray:
+    """4×4 LiDAR-to-camera transform from the `Tr:` row of a KITTI calib.txt."""
+    path = Path(path)
+    try:
+        for line in path.read_text().splitlines():
+            if line.startswith("Tr:"):
+                values = np.array(line.split()[1:], dtype=np.float64)
+                if values.shape != (12,):
+                    raise ScanError(f"calib file '{path}': Tr needs 12 numbers, got {values.size}")
+                tr = np.eye(4)
+                tr[:3, :4] = values.reshape(3, 4)
+                return tr
+    except OSError as exc:
+        raise ScanError(f"cannot read calib file '{path}': {exc}") from None
+    raise ScanError(f"calib file '{path}' has no Tr row")
+
+
+def read_label_map(path) -> np.ndarray:
+    """Lookup table raw class → training id from a SemanticKITTI label-map YAML (learning_map)."""
+    path = Path(path)
+    try:
+        mapping = yaml.safe_load(path.read_text())["learning_map"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
+        raise ScanError(f"label map '{path}' has no readable learning_map: {exc}") from None
+    table = np.zeros(max(int(k) for k in mapping) + 1, np.int64)
+    for raw, train in mapping.items():
+        table[int(raw)] = int(train)
+    return table
+
+
+class KittiSequence:
+    """Scans of one KITTI odometry sequence, in the LiDAR frame with their LiDAR poses.
+
+    labels: None (occupancy), "labels" or "predictions" (SemanticKITTI) with label_map YAML.
+    """
+
+    def __init__(self, folder, labels: str = None, label_map=None):
+        self.folder = Path(folder)
+        scans = self.folder / "velodyne"
+        if not scans.is_dir():
+            raise ScanError(f"KITTI sequence '{self.folder}' has no velodyne/ folder")
+        self.files = sorted(scans.glob("*.bin"), key=natural_key)
+        if not self.files:
+            raise ScanError(f"KITTI folder '{scans}' holds no .bin scans")
+        poses_path = self.folder / "poses.txt"
+        if not poses_path.is_file():
+            poses_path = self.folder.parent.parent / "poses" / f"{self.folder.name}.txt"
+        if not poses_path.is_file():
+            raise ScanError(f"KITTI sequence '{self.folder}' has no poses.txt (nor ../../poses/{self.folder.name}.txt)")
+        camera_poses = read_kitti_poses(poses_path)
+        if len(camera_poses) < len(self.files):
+            raise ScanError(f"'{poses_path}' has {len(camera_poses)} poses for {len(self.files)} scans")
+        tr = read_calib_tr(self.folder / "calib.txt")
+        self.poses = np.linalg.inv(tr) @ camera_poses @ tr
+        self.labels = labels
+        self.label_table = None
+        if labels is not None:
+            if label_map is None:
+                raise ScanError("SemanticKITTI labels need a label-map YAML (learning_map)")
+            self.label_table = read_label_map(label_map)
+            if not (self.folder / labels).is_dir():
+                raise ScanError(f"SemanticKITTI sequence '{self.folder}' has no {labels}/ folder")
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def source_of(self, index: int) -> str:
+        """The .bin file of scan `index`."""
+        return str(self.files[index])
+
+    def __getitem__(self, index: int) -> Scan:
+        path = self.files[index]
+        raw = np.fromfile(path, dtype=np.float32)
+        if raw.size % 4:
+            raise ScanError(f"KITTI scan '{path}' is truncated: {raw.size} floats is not a multiple of 4")
+        points = raw.reshape(-1, 4)[:, :3]
+        labels = None
+        if self.labels is not None:
+            label_path = self.folder / self.labels / (path.stem + ".label")
+            values = np.fromfile(label_path, dtype=np.uint32) if label_path.is_file() else None
+            if values is None or len(values) != len(points):
+                raise ScanError(f"label file '{label_path}' is missing or does not have {len(points)} labels")
+            classes = (values & 0xFFFF).astype(np.int64)
+            if classes.max(initial=0) >= len(self.label_table):
+                raise ScanError(f"label file '{label_path}' has class {classes.max()} beyond the label map")
+            labels = self.label_table[classes]
+            keep = labels > 0
+            points, labels = points[keep], labels[keep]
+        return Scan(points=np.ascontiguousarray(points), pose=self.poses[index], labels=labels,
+                    timestamp=float(index), world_frame=False, source=str(path))

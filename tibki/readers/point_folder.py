@@ -1,0 +1,62 @@
+"""Folders of PLY or NPY scans in the sensor frame, with a poses file (KITTI or TUM layout)."""
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ScanError
+from .pcd import natural_key
+from .poses import read_poses
+from .scan import Scan
+
+SUFFIXES = (".ply", ".npy")
+
+
+class PointFolder:
+    """*.ply or *.npy scans (N×3 or N×4 with a label column) in natural order, one pose each."""
+
+    def __init__(self, folder, poses=None):
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise ScanError(f"scan folder '{self.folder}' does not exist")
+        self.files = sorted((p for p in self.folder.iterdir() if p.suffix in SUFFIXES), key=natural_key)
+        if not self.files:
+            raise ScanError(f"scan folder '{self.folder}' holds no .ply or .npy scans")
+        poses_path = Path(poses) if poses else self.folder / "poses.txt"
+        if not poses_path.is_file():
+            raise ScanError(f"scan folder '{self.folder}' needs a poses file (poses.txt, KITTI or TUM layout)")
+        self.poses, self.timestamps = read_poses(poses_path)
+        if len(self.poses) < len(self.files):
+            raise ScanError(f"'{poses_path}' has {len(self.poses)} poses for {len(self.files)} scans")
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def source_of(self, index: int) -> str:
+        """The file of scan `index`."""
+        return str(self.files[index])
+
+    def __getitem__(self, index: int) -> Scan:
+        path = self.files[index]
+        labels = None
+        try:
+            if path.suffix == ".npy":
+                data = np.load(path, allow_pickle=False)
+                if data.ndim != 2 or data.shape[1] not in (3, 4):
+                    raise ScanError(f"NPY scan '{path}' must be N×3 or N×4 (x y z [label]), got {data.shape}")
+                points = data[:, :3].astype(np.float32)
+                labels = data[:, 3].astype(np.int64) if data.shape[1] == 4 else None
+            else:
+                import open3d as o3d
+
+                cloud = o3d.io.read_point_cloud(str(path))
+                points = np.asarray(cloud.points, dtype=np.float32)
+                if len(points) == 0:
+                    raise ScanError(f"PLY scan '{path}' holds no points (or is not a readable PLY file)")
+        except (OSError, ValueError) as exc:
+            raise ScanError(f"cannot read scan '{path}': {exc}") from None
+        timestamp = float(self.timestamps[index]) if self.timestamps is not None else float(index)
+        return Scan(points=points, pose=self.poses[index], labels=labels, timestamp=timestamp,
+                    world_frame=False, source=str(path))
