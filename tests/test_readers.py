@@ -1,21 +1,13 @@
 """Readers on small files the test writes itself with the same library."""
 import numpy as np
 import pytest
-from pypcd4 import Encoding, PointCloud
+from pypcd4 import Encoding
 
 from tibki import MapConfig, ScanError
 from tibki.readers import PcdFolder
 from tibki.readers.pcd import quaternion_pose
 
-
-def write_pcd(path, points, viewpoint, labels=None, encoding=Encoding.BINARY):
-    if labels is None:
-        cloud = PointCloud.from_xyz_points(points)
-    else:
-        fields, types = ("x", "y", "z", "label"), (np.float32, np.float32, np.float32, np.uint32)
-        cloud = PointCloud.from_points([*points.T, labels], fields, types)
-    cloud.metadata.viewpoint = tuple(viewpoint)
-    cloud.save(path, encoding=encoding)
+from dataset_writers import write_pcd
 
 
 def test_pcd_folder_in_natural_order_with_pose_and_labels(tmp_path, rng, make_map):
@@ -48,3 +40,143 @@ def test_bad_pcd_files_are_named(tmp_path):
         PcdFolder(empty)
     with pytest.raises(ScanError, match="does not exist"):
         PcdFolder(tmp_path / "missing")
+
+
+def rotation_z(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def test_kitti_sequence_brings_camera_poses_to_the_lidar_frame(tmp_path, rng):
+    from dataset_writers import write_kitti_sequence
+    from tibki.readers import KittiSequence
+
+    tr = np.eye(4)
+    tr[:3, :3] = [[0, -1, 0], [0, 0, -1], [1, 0, 0]]  # LiDAR → camera axes, as in KITTI
+    tr[:3, 3] = [0.1, -0.2, 0.3]
+    lidar_poses = np.tile(np.eye(4), (2, 1, 1))
+    lidar_poses[1, :3, :3] = rotation_z(0.3)
+    lidar_poses[1, :3, 3] = [2.0, 1.0, 0.0]
+    scans = [(rng.random((30, 3)) * 5).astype(np.float32) for _ in range(2)]
+    write_kitti_sequence(tmp_path / "00", scans, lidar_poses, tr)
+    seq = KittiSequence(tmp_path / "00")
+    assert len(seq) == 2 and not seq[1].world_frame
+    np.testing.assert_allclose(seq[1].pose, lidar_poses[1], atol=1e-9)
+    np.testing.assert_allclose(seq[0].points, scans[0])
+    (tmp_path / "00" / "velodyne" / "000001.bin").write_bytes(b"\0" * 10)
+    with pytest.raises(ScanError, match="000001.bin.*truncated"):
+        seq[1]
+
+
+def test_semantic_kitti_maps_labels_and_drops_unlabelled(tmp_path, rng):
+    from dataset_writers import write_kitti_sequence
+    from tibki.readers import open_dataset
+
+    points = [(rng.random((6, 3)) * 5).astype(np.float32)]
+    raw = [np.array([0, 10, 40, 10, 99, 40])]
+    write_kitti_sequence(tmp_path / "08", points, np.eye(4)[None], np.eye(4), labels=raw)
+    label_map = tmp_path / "semantic-kitti.yaml"
+    label_map.write_text("learning_map:\n  0: 0\n  10: 1\n  40: 9\n  99: 0\n")
+    seq = open_dataset(tmp_path / "08", label_map=label_map)
+    scan = seq[0]
+    assert scan.labels.tolist() == [1, 9, 1, 9]  # instance bits ignored, 0 and 99 → unlabelled, dropped
+    np.testing.assert_allclose(scan.points, points[0][[1, 2, 3, 5]])
+    with pytest.raises(ScanError, match="label-map"):
+        open_dataset(tmp_path / "08")
+
+
+def test_carmen_log_hits_and_no_return_beams(tmp_path):
+    from dataset_writers import write_carmen_log
+    from tibki.readers import CarmenLog
+
+    ranges = np.full(5, 2.0)
+    ranges[2] = 81.83
+    records = [(ranges, (1.0, 2.0, np.pi / 2), 10.5), (np.full(5, 3.0), (0.0, 0.0, 0.0), 11.0)]
+    for compress in (False, True):
+        path = write_carmen_log(tmp_path / ("log.gz" if compress else "log.txt"), records, compress)
+        log = CarmenLog(path, no_return=81.0)
+        assert len(log) == 2
+        scan = log[0]
+        assert len(scan.points) == 4 and len(scan.free_beams) == 1 and scan.timestamp == 10.5
+        np.testing.assert_allclose(scan.points[0], [1.0 + 2.0, 2.0], atol=1e-6)  # bearing −90° of heading +90°
+        np.testing.assert_allclose(scan.free_beams[0], [1.0, 2.0 + 81.83], atol=1e-4)
+    (tmp_path / "bad.txt").write_text("FLASER 3 1.0 2.0\n")
+    with pytest.raises(ScanError, match="bad.txt' line 1"):
+        CarmenLog(tmp_path / "bad.txt")
+
+
+@pytest.mark.parametrize("layout", ["kitti", "tum"])
+def test_point_folder_with_poses(tmp_path, rng, layout):
+    from tibki.readers import PointFolder
+
+    pts = (rng.random((20, 3)) * 3).astype(np.float32)
+    np.save(tmp_path / "a_1.npy", pts)
+    np.save(tmp_path / "a_2.npy", np.column_stack([pts, np.full(20, 2.0)]))
+    if layout == "kitti":
+        rows = np.tile(np.eye(4)[:3].reshape(-1), (2, 1))
+        rows[1, 3] = 5.0
+        np.savetxt(tmp_path / "poses.txt", rows)
+    else:
+        np.savetxt(tmp_path / "poses.txt", [[0.5, 0, 0, 0, 0, 0, 0, 1], [1.5, 5.0, 0, 0, 0, 0, 0, 1]])
+    folder = PointFolder(tmp_path)
+    assert folder[1].labels.tolist() == [2] * 20 and folder[0].labels is None
+    np.testing.assert_allclose(folder[1].origin, [5.0, 0, 0])
+    if layout == "tum":
+        assert folder[1].timestamp == 1.5
+
+
+def test_ply_folder(tmp_path, rng):
+    import open3d as o3d
+
+    from tibki.readers import PointFolder
+
+    pts = rng.random((15, 3))
+    o3d.io.write_point_cloud(str(tmp_path / "s0.ply"), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)))
+    np.savetxt(tmp_path / "poses.txt", [np.eye(4)[:3].reshape(-1)])
+    np.testing.assert_allclose(PointFolder(tmp_path)[0].points, pts, atol=1e-6)
+
+
+def test_ros1_bag_round_trip(tmp_path):
+    from dataset_writers import room_scans, write_ros1_bag
+    from tibki.readers import RosBag, detect_format
+
+    scans = room_scans(2)
+    path = write_ros1_bag(tmp_path / "drive.bag", scans)
+    assert detect_format(path) == "bag"
+    bag = RosBag(path)
+    assert len(bag) == 2 and bag[1].world_frame
+    np.testing.assert_array_equal(bag[1].points, scans[1][0])
+    np.testing.assert_allclose(bag[1].origin, scans[1][1], atol=1e-9)
+
+
+def test_detect_format(tmp_path):
+    from tibki.readers import detect_format
+
+    (tmp_path / "p").mkdir()
+    (tmp_path / "p" / "x.pcd").write_text("")
+    assert detect_format(tmp_path / "p") == "pcd"
+    (tmp_path / "log.gz").write_bytes(b"")
+    assert detect_format(tmp_path / "log.gz") == "carmen"
+    with pytest.raises(ScanError, match="--format"):
+        detect_format(tmp_path)
+
+
+def test_shared_bag_equals_the_pcd_scans():
+    from conftest import require_data
+    from tibki.readers import RosBag
+
+    bag = RosBag(require_data("sim_structured", "sim_structured.bag"))
+    pcd = PcdFolder(require_data("sim_structured"))
+    assert len(bag) == len(pcd) == 12
+    for i in (0, 11):
+        np.testing.assert_allclose(bag[i].origin, pcd[i].origin, atol=1e-4)
+        np.testing.assert_array_equal(np.sort(bag[i].points, axis=0), np.sort(pcd[i].points, axis=0))
+
+
+def test_shared_intel_log():
+    from conftest import require_data
+    from tibki.readers import CarmenLog
+
+    log = CarmenLog(require_data("intel", "intel-corrected.log.gz"))
+    assert len(log) == 910
+    assert sum(len(scan.free_beams) for scan in log) == 4172

@@ -75,7 +75,7 @@ def fuse(
     stride: int = typer.Option(1, help="fuse every n-th scan"),
     arch: str = typer.Option("cpu", help="cpu, cuda, vulkan or metal"),
     threads: int = typer.Option(0, help="CPU threads (0: all)"),
-    export: str = typer.Option("", help="comma-separated exports: csv, ply, bt, png"),
+    export: str = typer.Option("", help="comma-separated exports: csv, ply, bt, ot, png"),
     checkpoint_every: int = typer.Option(0, help="save a checkpoint every N scans (0: never)"),
     resume: bool = typer.Option(False, help="continue from the checkpoint in OUTDIR"),
     on_error: OnError = typer.Option(OnError.raise_, help="raise, or skip a scan that cannot be read"),
@@ -199,7 +199,7 @@ def config_command(preset: Optional[str] = typer.Option(None, help="print this p
 
 @app.command("export")
 def export_command(map_file: Path = typer.Argument(...),
-                   to: str = typer.Option(..., "--to", help="csv, ply, bt or png"),
+                   to: str = typer.Option(..., "--to", help="csv, ply, bt, ot or png"),
                    output: Path = typer.Option(..., "-o", "--output"),
                    color_by: str = typer.Option("height", help="PLY colours: height, class or variance"),
                    arch: str = typer.Option("cpu"), threads: int = typer.Option(0)) -> None:

@@ -6,15 +6,15 @@ import numpy as np
 from .kernels.posterior import OCCUPIED, STATE_NAMES
 from .mapfile import atomic_write
 
-FORMATS = ("csv", "ply", "bt", "png")
+FORMATS = ("csv", "ply", "bt", "ot", "png")
 
 
 def export_map(bki_map, fmt: str, path, color_by: str = "height") -> Path:
-    """Write the map as `fmt` (csv, ply, bt, png) to path; returns the path."""
+    """Write the map as `fmt` (csv, ply, bt, ot, png) to path; returns the path."""
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}; choose one of {FORMATS}")
     path = Path(path)
-    writer = {"csv": to_csv, "ply": to_ply, "bt": to_bt, "png": to_png}[fmt]
+    writer = {"csv": to_csv, "ply": to_ply, "bt": to_bt, "ot": to_ot, "png": to_png}[fmt]
     if fmt == "ply":
         writer(bki_map, path, color_by=color_by)
     else:
@@ -75,16 +75,12 @@ def to_ply(bki_map, path, color_by: str = "height") -> None:
             tmp.unlink()
 
 
-def to_bt(bki_map, path) -> None:
-    """OctoMap binary tree of every observed voxel (log-odds of its occupancy probability), pruned.
-
-    The .bt format keeps the maximum-likelihood state of each leaf, so octovis and ROS OctoMap
-    tools read occupied and free space; the map's resolution becomes the tree's resolution.
-    """
+def octree_of(bki_map):
+    """A pyoctomap OcTree holding the log-odds of every observed voxel's occupancy probability."""
     import pyoctomap
 
     if bki_map.dim != 3:
-        raise ValueError("OctoMap .bt export needs a 3-D map")
+        raise ValueError("OctoMap export needs a 3-D map")
     table = bki_map.extract()
     tree = pyoctomap.OcTree(bki_map.resolution)
     tree.setClampingThresMin(1e-6)
@@ -93,15 +89,34 @@ def to_bt(bki_map, path) -> None:
     log_odds = np.log(prob / (1 - prob))
     for center, value in zip(table.centers, log_odds):
         tree.updateNode(center, float(value), True)
-    tree.updateInnerOccupancy()  # writeBinary converts to maximum likelihood and prunes
-    tmp = Path(path).with_name(f".{Path(path).name}.tmp.bt")
+    tree.updateInnerOccupancy()
+    return tree
+
+
+def _write_octree(tree, path, binary: bool) -> None:
+    tmp = Path(path).with_name(f".{Path(path).name}.tmp{Path(path).suffix}")
     try:
-        if not tree.writeBinary(str(tmp)):
+        written = tree.writeBinary(str(tmp)) if binary else tree.write(str(tmp))
+        if not written:
             raise OSError(f"pyoctomap could not write '{path}'")
         tmp.replace(path)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def to_bt(bki_map, path) -> None:
+    """OctoMap binary tree (.bt) of every observed voxel, pruned, at the map's resolution.
+
+    The .bt format stores the maximum-likelihood state of each leaf (occupied or free), which
+    octovis and ROS OctoMap tools read; use .ot (to_ot) to keep the probabilities themselves.
+    """
+    _write_octree(octree_of(bki_map), path, binary=True)  # writeBinary thresholds and prunes
+
+
+def to_ot(bki_map, path) -> None:
+    """OctoMap full tree (.ot): the occupancy probability (log-odds) of every observed voxel."""
+    _write_octree(octree_of(bki_map), path, binary=False)
 
 
 def to_png(bki_map, path) -> None:
@@ -142,8 +157,7 @@ def to_png(bki_map, path) -> None:
             panels.append((raster(table.prob, at, fill=np.nan), f"p(occupied) at z = {(level + 0.5) * res:.2f} m",
                            "gray_r", (0, 1)))
     for ax, (image, title, cmap, limits) in zip(np.atleast_1d(axes), panels):
-        colormap = matplotlib.colormaps[cmap].copy()
-        colormap.set_bad("#d8e2ec")  # unobserved
+        colormap = matplotlib.colormaps[cmap].with_extremes(bad="#d8e2ec")  # unobserved
         shown = ax.imshow(image, origin="lower", extent=extent, cmap=colormap,
                           vmin=None if limits is None else limits[0], vmax=None if limits is None else limits[1])
         ax.set_title(title)

@@ -1,0 +1,95 @@
+"""Small datasets written with the same libraries the readers use, for reader and CLI tests."""
+import gzip
+from pathlib import Path
+
+import numpy as np
+from pypcd4 import Encoding, PointCloud
+
+
+def write_pcd(path, points, viewpoint, labels=None, encoding=Encoding.BINARY):
+    """A PCD file with x y z (and label) and a VIEWPOINT."""
+    if labels is None:
+        cloud = PointCloud.from_xyz_points(points)
+    else:
+        fields, types = ("x", "y", "z", "label"), (np.float32, np.float32, np.float32, np.uint32)
+        cloud = PointCloud.from_points([*points.T, labels], fields, types)
+    cloud.metadata.viewpoint = tuple(viewpoint)
+    cloud.save(path, encoding=encoding)
+
+
+def room_scans(count=3, seed=0):
+    """(points, origin) world-frame scans of the built-in room, small."""
+    from tibki.synthetic import drive
+
+    return [(p, o) for p, _, o in drive(scans=count, beams=8, azimuths=120, seed=seed)]
+
+
+def write_pcd_folder(folder, scans):
+    """scan_1.pcd … with identity-rotation viewpoints at each origin."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, (points, origin) in enumerate(scans, 1):
+        write_pcd(folder / f"scan_{i}.pcd", points, (*origin, 1, 0, 0, 0))
+    return folder
+
+
+def write_kitti_sequence(folder, scans_sensor, lidar_poses, tr, labels=None):
+    """velodyne/*.bin, calib.txt (Tr) and poses.txt (camera poses) of a KITTI-style sequence."""
+    folder = Path(folder)
+    (folder / "velodyne").mkdir(parents=True, exist_ok=True)
+    for i, points in enumerate(scans_sensor):
+        data = np.column_stack([points, np.ones(len(points))]).astype(np.float32)
+        data.tofile(folder / "velodyne" / f"{i:06d}.bin")
+        if labels is not None:
+            (folder / "labels").mkdir(exist_ok=True)
+            (labels[i].astype(np.uint32) | (7 << 16)).tofile(folder / "labels" / f"{i:06d}.label")  # instance bits
+    camera = tr @ lidar_poses @ np.linalg.inv(tr)
+    np.savetxt(folder / "poses.txt", camera[:, :3, :4].reshape(len(camera), 12))
+    (folder / "calib.txt").write_text("P0: " + " ".join(["0"] * 12) + "\nTr: " +
+                                      " ".join(f"{v:.12g}" for v in tr[:3, :4].reshape(-1)) + "\n")
+    return folder
+
+
+def write_carmen_log(path, records, compress=False):
+    """FLASER lines from (ranges, (x, y, theta), timestamp)."""
+    lines = ["# CARMEN test log", "ODOM 0 0 0 0 0 0 0 host 0"]
+    for ranges, (x, y, theta), stamp in records:
+        values = " ".join(f"{r:.3f}" for r in ranges)
+        lines.append(f"FLASER {len(ranges)} {values} {x} {y} {theta} {x} {y} {theta} {stamp} host {stamp}")
+    text = "\n".join(lines) + "\n"
+    if compress:
+        with gzip.open(path, "wt") as handle:
+            handle.write(text)
+    else:
+        Path(path).write_text(text)
+    return Path(path)
+
+
+def write_ros1_bag(path, scans, cloud_topic="/cloud", pose_topic="/pose", frame="map"):
+    """A ROS1 bag: PointCloud2 clouds (world frame) and PoseStamped origins 20 ms later."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    T = store.types
+    with Writer(Path(path)) as writer:
+        clouds = writer.add_connection(cloud_topic, "sensor_msgs/msg/PointCloud2", typestore=store)
+        poses = writer.add_connection(pose_topic, "geometry_msgs/msg/PoseStamped", typestore=store)
+        for i, (points, origin) in enumerate(scans):
+            sec = 100 + i
+            header = T["std_msgs/msg/Header"](seq=i, stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=0),
+                                              frame_id=frame)
+            fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * k, datatype=7, count=1)
+                      for k, n in enumerate("xyz")]
+            data = np.ascontiguousarray(points, dtype=np.float32).view(np.uint8).reshape(-1)
+            msg = T["sensor_msgs/msg/PointCloud2"](header=header, height=1, width=len(points), fields=fields,
+                                                   is_bigendian=False, point_step=12, row_step=12 * len(points),
+                                                   data=data, is_dense=True)
+            writer.write(clouds, sec * 10**9, store.serialize_ros1(msg, "sensor_msgs/msg/PointCloud2"))
+            pose_header = T["std_msgs/msg/Header"](seq=i, stamp=T["builtin_interfaces/msg/Time"](
+                sec=sec, nanosec=20_000_000), frame_id=frame)
+            pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=origin[0], y=origin[1], z=origin[2]),
+                                               orientation=T["geometry_msgs/msg/Quaternion"](x=0, y=0, z=0, w=1))
+            msg = T["geometry_msgs/msg/PoseStamped"](header=pose_header, pose=pose)
+            writer.write(poses, sec * 10**9 + 20_000_000, store.serialize_ros1(msg, "geometry_msgs/msg/PoseStamped"))
+    return Path(path)
