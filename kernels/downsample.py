@@ -101,12 +101,15 @@ def _free_sample(slots: ti.template(), x, n, b, mode: ti.template(), inv_ds, key
 
 @ti.kernel
 def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types.ndarray(dtype=ti.f32, ndim=1),
-                       free_res: ti.f32, mode: ti.template(), inv_ds: ti.f32, key_lo: Keys,
+                       free_res: ti.f32, margin: ti.f32, hit_beams: ti.i32, mode: ti.template(), inv_ds: ti.f32,
+                       key_lo: Keys,
                        sums: ti.types.ndarray(dtype=ti.f64, ndim=2),
                        label_counts: ti.types.ndarray(dtype=ti.i32, ndim=2),
                        offsets: ti.types.ndarray(dtype=ti.i32, ndim=1), out: Points):
     """Free samples of every beam origin → end: at d = r, 2r, … while d < l, one at l − r, plus the origin.
 
+    The first hit_beams beams end at a hit and stop `margin` short of it (l = range − margin;
+    margin 0 is the original recipe); the rest are beams without a return, sampled to their end.
     The origin counts once per beam, as in the original code. Modes: MARK and
     ACCUMULATE work on slots; COUNT writes each beam's sample count to offsets[b];
     WRITE stores beam b's samples at out[offsets[b]…] (offsets exclusive prefix sums).
@@ -117,6 +120,8 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
         x = ti.Vector([beam_ends[b, a] for a in ti.static(range(dim))])
         length = (x - o).norm()
         direction = (x - o) / ti.max(length, 1e-30)
+        if b < hit_beams:
+            length -= margin
         _free_sample(slots, o, 0, b, mode, inv_ds, key_lo, sums, label_counts, offsets, out, dim)
         n = 1
         d = free_res

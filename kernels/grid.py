@@ -189,6 +189,8 @@ def deactivate_levels(levels: ti.template(), spans: ti.template(), lo: ti.i32, h
 
 # --- the pool of arenas --------------------------------------------------------------------
 SLOTS_PER_ARENA = 8
+# Smallest side of a rounded-up (scratch) grid: a 204 m cube at 0.1 m in 3-D, 1.6 km in 2-D.
+MIN_ROUNDED_SIDE = {2: 16384, 3: 2048}
 _arenas = []
 _trees_built = 0
 
@@ -198,10 +200,12 @@ def max_trees() -> int:
     return int(os.environ.get("TIBKI_MAX_TREES", "12"))
 
 
-def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False) -> SparseGrid:
+def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
+                 at_least=None) -> SparseGrid:
     """An empty grid covering extent_voxels voxels from key_lo: a free slot of a fitting arena.
 
-    round_up builds arenas of power-of-two cubes, so that later, larger requests still fit.
+    round_up builds arenas of power-of-two cubes, so that later, larger requests still fit;
+    at_least (voxels per axis) is the smallest slot shape of a newly built arena.
     Raises RuntimeError instead of building more trees than max_trees().
     """
     needed = voxels = grid_shape(dim, extent_voxels, leaf_block(dim, channels))
@@ -215,9 +219,11 @@ def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up
                 f"(TIBKI_MAX_TREES={max_trees()}): Taichi 1.7.x crashes once a process has built some "
                 f"16-30 field trees (cf. taichi #8750). Each tree holds {SLOTS_PER_ARENA} maps of one rank "
                 f"and class count; destroy maps you no longer need, or use fewer kinds of map at once.")
-        if round_up:
-            side = 1 << int(np.ceil(np.log2(max(max(needed), 64))))
+        if round_up:  # one power-of-two cube, large from the start, so that later requests fit
+            side = 1 << int(np.ceil(np.log2(max(max(needed), MIN_ROUNDED_SIDE[dim]))))
             needed = (side,) * dim
+        if at_least is not None:  # build for the common size, so that later maps of it fit too
+            needed = grid_shape(dim, np.maximum(needed, at_least), leaf_block(dim, channels))
         arena = Arena(dim, needed, channels, dtype, SLOTS_PER_ARENA)
         _arenas.append(arena)
     return SparseGrid(arena=arena, slot=arena.free_slots.pop(), key_lo=np.asarray(key_lo, dtype=np.int32),

@@ -115,3 +115,11 @@ def test_free_beams_carve_free_space_only(make_map):
     assert np.max(train.points[:, 1]) == pytest.approx(1.5)  # cut at max_range 2: 0.5, 1, 1.5, 1.5
     with pytest.raises(Exception, match="empty"):
         m.training_from_scan(np.empty((0, 3)), origin=[0, 0, 0])
+
+
+def test_free_margin_stops_short_of_the_hit(make_map):
+    m = make_map(MapConfig(ds_resolution=-1, free_resolution=0.5, free_margin=0.6))
+    train = m.training_from_scan([[3.0, 0.0, 0.0]], origin=[0.0, 0.0, 0.0])
+    free = np.sort(train.points[train.labels == 0][:, 0])
+    # beam shortened to 2.4: samples at 0.5 … 2.0, one at 2.4 − 0.5 = 1.9, and the origin
+    np.testing.assert_allclose(free, [0.0, 0.5, 1.0, 1.5, 1.9, 2.0], atol=1e-6)

@@ -28,6 +28,7 @@ class MapConfig:
         sf2: σ0, the kernel's signal variance (its value at distance 0).
         ell: ℓ, the kernel's length scale in metres; training points reach voxels within ℓ.
         free_resolution: spacing of free-space samples along each beam (metres).
+        free_margin: free samples stop this far short of a hit (0 = the original recipe).
         ds_resolution: voxel size for down-sampling hits and free samples; ≤ 0 turns it off.
         max_range: hits farther than this from the sensor are dropped; −1 = unlimited.
         max_range_free: keep the beams of dropped far hits as free space up to max_range (OctoMap).
@@ -48,6 +49,7 @@ class MapConfig:
     sf2: float = 1.0
     ell: float = 0.2
     free_resolution: float = 0.5
+    free_margin: float = 0.0
     ds_resolution: float = 0.1
     max_range: float = -1.0
     max_range_free: bool = False
@@ -73,6 +75,8 @@ class MapConfig:
         _positive(self, "resolution", "sf2", "ell", "free_resolution")
         for name in ("ds_resolution", "max_range", "var_thresh", "prior_A", "prior_B"):
             _finite(self, name)
+        if _finite(self, "free_margin") < 0:
+            raise ConfigError(f"config field 'free_margin' must be ≥ 0, got {self.free_margin}")
         for name in ("free_thresh", "occupied_thresh"):
             value = _finite(self, name)
             if not 0.0 < value < 1.0:

@@ -167,7 +167,7 @@ def to_png(bki_map, path) -> None:
     fig.tight_layout()
 
     def write(handle):
-        fig.savefig(handle, format="png", dpi=100)
+        fig.savefig(handle, format="png", dpi=150)
 
     atomic_write(path, write)
     plt.close(fig)

@@ -7,7 +7,7 @@ SNode trees (FieldsBuilder) and frees them on destroy().
 import numpy as np
 import taichi as ti
 
-from .config import MapConfig
+from .config import DEFAULT_EXTENT_AT_0_1, MapConfig
 from .errors import ExtentError, ScanError
 from .kernels import continuous as continuous_kernels
 from .kernels import extract as extract_kernels
@@ -47,7 +47,8 @@ class BKIMap:
         if np.any(np.abs(key_lo) + 2 * n_vox >= 2 ** 31 - 1):
             raise ExtentError(f"extent {extent.tolist()} m at resolution {self.resolution} m needs voxel keys "
                               f"beyond int32; use a coarser resolution or a smaller extent")
-        self._grid = acquire_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32)
+        default_voxels = np.ceil(np.array(DEFAULT_EXTENT_AT_0_1[self.dim]) / 0.1).astype(np.int64)
+        self._grid = acquire_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32, at_least=default_voxels)
         self._key_lo = self._grid.key_lo
         self._field_key_lo = self._grid.field_key_lo  # what kernels index the shared field with
         self.lo_m = self._key_lo * self.resolution

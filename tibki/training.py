@@ -121,7 +121,7 @@ class TrainingBuilder:
             free_beams = (origin32 + offsets * scale).astype(np.float32)
         stats.free_beams = len(free_beams)
         beams = np.ascontiguousarray(np.concatenate([hits, far_ends, free_beams]), dtype=np.float32)
-        free = self.free_samples(beams, origin32) if len(beams) else np.empty((0, self.dim), np.float32)
+        free = self.free_samples(beams, origin32, len(hits)) if len(beams) else np.empty((0, self.dim), np.float32)
         stats.hits, stats.free = len(hits), len(free)
         points = np.concatenate([hits, free]).astype(np.float32)
         all_labels = np.concatenate([labels, np.zeros(len(free), np.int32)]).astype(np.int32)
@@ -135,26 +135,30 @@ class TrainingBuilder:
             self._scratch().field, points, labels, mode, self._inv_ds, self._scratch().field_key_lo, sums,
             label_counts))
 
-    def free_samples(self, beam_ends: np.ndarray, origin: np.ndarray) -> np.ndarray:
-        """Free-space samples of the beams origin → beam_ends, down-sampled when ds_resolution > 0."""
+    def free_samples(self, beam_ends: np.ndarray, origin: np.ndarray, hit_beams: int) -> np.ndarray:
+        """Free-space samples of the beams origin → beam_ends, down-sampled when ds_resolution > 0.
+
+        The first hit_beams beams end at hits and stop config.free_margin short of them.
+        """
         fr = np.float32(self.config.free_resolution)
+        beam_args = (fr, np.float32(self.config.free_margin), np.int32(hit_beams))
         no_offsets = np.zeros(1, np.int32)
         no_points = np.zeros((1, self.dim), np.float32)
         if self.ds > 0:
             centroids, _ = self._reduce_cells(1, lambda mode, sums, label_counts: ds_kernels.visit_free_samples(
-                self._scratch().field, beam_ends, origin, fr, mode, self._inv_ds, self._scratch().field_key_lo, sums,
+                self._scratch().field, beam_ends, origin, *beam_args, mode, self._inv_ds, self._scratch().field_key_lo, sums,
                 label_counts, no_offsets, no_points))
             return centroids
         # No down-sampling: count the samples of each beam, then write them all.
         dummy_slots = self._scratch().field
         counts = np.zeros(len(beam_ends), np.int32)
         no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, 1), np.int32)
-        ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, fr, ds_kernels.COUNT, np.float32(1),
+        ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, *beam_args, ds_kernels.COUNT, np.float32(1),
                                       np.zeros(self.dim, np.int32), no_sums, no_counts, counts, no_points)
         offsets = np.zeros(len(beam_ends), np.int32)
         np.cumsum(counts[:-1], out=offsets[1:])
         out = np.empty((int(counts.sum()), self.dim), np.float32)
-        ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, fr, ds_kernels.WRITE, np.float32(1),
+        ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, *beam_args, ds_kernels.WRITE, np.float32(1),
                                       np.zeros(self.dim, np.int32), no_sums, no_counts, offsets, out)
         return out
 
