@@ -1,21 +1,38 @@
-"""tibki: continuous occupancy and semantic mapping by Bayesian kernel inference on Taichi."""
+"""tibki: continuous occupancy and semantic mapping by Bayesian kernel inference on Taichi.
+
+Names are imported on first use, so `import tibki` (and `tibki --help`) does not start
+Taichi's import until a map, kernel or reader is needed.
+"""
+import importlib
+import importlib.util
 import os as _os
 
-try:
-    from . import kernels as _kernels  # installed: the top-level kernels/ folder is tibki.kernels
-except ImportError:  # a source checkout on sys.path without installing: find kernels/ beside tibki/
+if importlib.util.find_spec(__name__ + ".kernels") is None:
+    # a source checkout on sys.path without installing: kernels/ lies beside tibki/
     __path__.append(_os.path.join(_os.path.dirname(_os.path.abspath(__file__)), _os.pardir))
-    from . import kernels as _kernels
-from .config import MapConfig, PRESETS, preset
-from .errors import ConfigError, ExtentError, MapFileError, ScanError, TibkiError
-from .kernels.posterior import FREE, OCCUPIED, STATE_NAMES, UNKNOWN
-from .map import BKIMap
-from .runtime import init, taichi_initialized
-from .training import ScanStats, TrainingSet
-from .voxels import Posterior, VoxelTable
 
 __version__ = "0.1.0"
 
-__all__ = ["BKIMap", "MapConfig", "PRESETS", "preset", "init", "taichi_initialized", "ScanStats",
-           "TrainingSet", "Posterior", "VoxelTable", "FREE", "OCCUPIED", "UNKNOWN", "STATE_NAMES",
-           "TibkiError", "ConfigError", "ScanError", "ExtentError", "MapFileError"]
+_EXPORTS = {
+    "MapConfig": "config", "PRESETS": "config", "preset": "config",
+    "ConfigError": "errors", "ExtentError": "errors", "MapFileError": "errors", "ScanError": "errors",
+    "TibkiError": "errors",
+    "FREE": "kernels.posterior", "OCCUPIED": "kernels.posterior", "STATE_NAMES": "kernels.posterior",
+    "UNKNOWN": "kernels.posterior",
+    "BKIMap": "map", "init": "runtime", "taichi_initialized": "runtime",
+    "ScanStats": "training", "TrainingSet": "training", "Posterior": "voxels", "VoxelTable": "voxels",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))
