@@ -93,3 +93,39 @@ def write_ros1_bag(path, scans, cloud_topic="/cloud", pose_topic="/pose", frame=
             msg = T["geometry_msgs/msg/PoseStamped"](header=pose_header, pose=pose)
             writer.write(poses, sec * 10**9 + 20_000_000, store.serialize_ros1(msg, "geometry_msgs/msg/PoseStamped"))
     return Path(path)
+
+
+def write_ros2_bag(path, scans, cloud_topic="/cloud", odom_topic="/odom", frame="odom"):
+    """A ROS2 bag: PointCloud2 clouds (world frame) and nav_msgs/Odometry origins 20 ms later."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    T = store.types
+    with Writer(Path(path), version=8) as writer:
+        clouds = writer.add_connection(cloud_topic, "sensor_msgs/msg/PointCloud2", typestore=store)
+        odoms = writer.add_connection(odom_topic, "nav_msgs/msg/Odometry", typestore=store)
+        for i, (points, origin) in enumerate(scans):
+            sec = 100 + i
+            header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=0), frame_id=frame)
+            fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * k, datatype=7, count=1)
+                      for k, n in enumerate("xyz")]
+            data = np.ascontiguousarray(points, dtype=np.float32).view(np.uint8).reshape(-1)
+            msg = T["sensor_msgs/msg/PointCloud2"](header=header, height=1, width=len(points), fields=fields,
+                                                   is_bigendian=False, point_step=12, row_step=12 * len(points),
+                                                   data=data, is_dense=True)
+            writer.write(clouds, sec * 10**9, store.serialize_cdr(msg, "sensor_msgs/msg/PointCloud2"))
+            odom_header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=20_000_000),
+                                                   frame_id=frame)
+            pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=origin[0], y=origin[1], z=origin[2]),
+                                               orientation=T["geometry_msgs/msg/Quaternion"](x=0, y=0, z=0, w=1))
+            cov = np.zeros(36)
+            msg = T["nav_msgs/msg/Odometry"](
+                header=odom_header, child_frame_id="base",
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=cov),
+                twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0),
+                                                       angular=T["geometry_msgs/msg/Vector3"](x=0, y=0, z=0)),
+                    covariance=cov))
+            writer.write(odoms, sec * 10**9 + 20_000_000, store.serialize_cdr(msg, "nav_msgs/msg/Odometry"))
+    return Path(path)

@@ -180,3 +180,16 @@ def test_shared_intel_log():
     log = CarmenLog(require_data("intel", "intel-corrected.log.gz"))
     assert len(log) == 910
     assert sum(len(scan.free_beams) for scan in log) == 4172
+
+
+def test_ros2_bag_with_odometry(tmp_path):
+    from dataset_writers import room_scans, write_ros2_bag
+    from tibki.readers import RosBag, detect_format
+
+    scans = room_scans(2)
+    path = write_ros2_bag(tmp_path / "drive2", scans)
+    assert detect_format(path) == "bag"
+    bag = RosBag(path)
+    assert len(bag) == 2 and bag.pose_topic == "/odom" and bag[0].world_frame
+    np.testing.assert_array_equal(bag[1].points, scans[1][0])
+    np.testing.assert_allclose(bag[1].origin, scans[1][1], atol=1e-9)
