@@ -47,6 +47,17 @@ def make_map():
         m.destroy()
 
 
+def load_script(folder: str, name: str):
+    """Import benchmarks/NAME.py or examples/NAME.py as a module (they are scripts, not a package)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / folder / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def require_data(*parts):
     """Path under ../shared/data, or skip the test when the shared data is absent."""
     path = DATA.joinpath(*parts)

@@ -65,6 +65,19 @@ def write_carmen_log(path, records, compress=False):
     return Path(path)
 
 
+def _cloud_message(T, header, points):
+    fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * k, datatype=7, count=1) for k, n in enumerate("xyz")]
+    data = np.ascontiguousarray(points, dtype=np.float32).view(np.uint8).reshape(-1)
+    return T["sensor_msgs/msg/PointCloud2"](header=header, height=1, width=len(points), fields=fields,
+                                            is_bigendian=False, point_step=12, row_step=12 * len(points), data=data,
+                                            is_dense=True)
+
+
+def _pose_message(T, origin):
+    return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=origin[0], y=origin[1], z=origin[2]),
+                                       orientation=T["geometry_msgs/msg/Quaternion"](x=0, y=0, z=0, w=1))
+
+
 def write_ros1_bag(path, scans, cloud_topic="/cloud", pose_topic="/pose", frame="map"):
     """A ROS1 bag: PointCloud2 clouds (world frame) and PoseStamped origins 20 ms later."""
     from rosbags.rosbag1 import Writer
@@ -79,17 +92,11 @@ def write_ros1_bag(path, scans, cloud_topic="/cloud", pose_topic="/pose", frame=
             sec = 100 + i
             header = T["std_msgs/msg/Header"](seq=i, stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=0),
                                               frame_id=frame)
-            fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * k, datatype=7, count=1)
-                      for k, n in enumerate("xyz")]
-            data = np.ascontiguousarray(points, dtype=np.float32).view(np.uint8).reshape(-1)
-            msg = T["sensor_msgs/msg/PointCloud2"](header=header, height=1, width=len(points), fields=fields,
-                                                   is_bigendian=False, point_step=12, row_step=12 * len(points),
-                                                   data=data, is_dense=True)
+            msg = _cloud_message(T, header, points)
             writer.write(clouds, sec * 10**9, store.serialize_ros1(msg, "sensor_msgs/msg/PointCloud2"))
             pose_header = T["std_msgs/msg/Header"](seq=i, stamp=T["builtin_interfaces/msg/Time"](
                 sec=sec, nanosec=20_000_000), frame_id=frame)
-            pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=origin[0], y=origin[1], z=origin[2]),
-                                               orientation=T["geometry_msgs/msg/Quaternion"](x=0, y=0, z=0, w=1))
+            pose = _pose_message(T, origin)
             msg = T["geometry_msgs/msg/PoseStamped"](header=pose_header, pose=pose)
             writer.write(poses, sec * 10**9 + 20_000_000, store.serialize_ros1(msg, "geometry_msgs/msg/PoseStamped"))
     return Path(path)
@@ -108,17 +115,11 @@ def write_ros2_bag(path, scans, cloud_topic="/cloud", odom_topic="/odom", frame=
         for i, (points, origin) in enumerate(scans):
             sec = 100 + i
             header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=0), frame_id=frame)
-            fields = [T["sensor_msgs/msg/PointField"](name=n, offset=4 * k, datatype=7, count=1)
-                      for k, n in enumerate("xyz")]
-            data = np.ascontiguousarray(points, dtype=np.float32).view(np.uint8).reshape(-1)
-            msg = T["sensor_msgs/msg/PointCloud2"](header=header, height=1, width=len(points), fields=fields,
-                                                   is_bigendian=False, point_step=12, row_step=12 * len(points),
-                                                   data=data, is_dense=True)
+            msg = _cloud_message(T, header, points)
             writer.write(clouds, sec * 10**9, store.serialize_cdr(msg, "sensor_msgs/msg/PointCloud2"))
             odom_header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=20_000_000),
                                                    frame_id=frame)
-            pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=origin[0], y=origin[1], z=origin[2]),
-                                               orientation=T["geometry_msgs/msg/Quaternion"](x=0, y=0, z=0, w=1))
+            pose = _pose_message(T, origin)
             cov = np.zeros(36)
             msg = T["nav_msgs/msg/Odometry"](
                 header=odom_header, child_frame_id="base",

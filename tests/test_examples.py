@@ -1,19 +1,11 @@
 """The examples run end to end (small sizes) and their maps make sense."""
-import importlib.util
-from pathlib import Path
 
 import pytest
 
-from conftest import require_data
-
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-
+from conftest import load_script, require_data
 
 def load(name):
-    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("examples", name)
 
 
 def test_fuse_room(tmp_path, capsys):

@@ -158,34 +158,27 @@ class BKIMap:
                               f"{self.lo_m.tolist()} … {self.hi_m.tolist()} m")
         stats = ScanStats(points_in=len(points))
         if free_beams is not None:
-            free_beams = self._keep_free_beams(free_beams, out_of_extent, stats)
+            free_beams, _ = self._finite_inside(free_beams, None, out_of_extent, stats, "free beam end(s)")
+        points, labels = self._finite_inside(points, labels, out_of_extent, stats, "point(s)")
+        return self._builder.build(points, origin, labels, stats, free_beams)
+
+    def _finite_inside(self, points, labels, out_of_extent: str, stats: ScanStats, what: str):
+        """Drop (and count) non-finite points; raise on, or drop and count, points outside the extent."""
         finite = np.all(np.isfinite(points), axis=1)
-        stats.dropped_nonfinite = int((~finite).sum())
-        points, labels = points[finite], labels[finite]
+        stats.dropped_nonfinite += int((~finite).sum())
+        points = points[finite]
+        labels = labels[finite] if labels is not None else None
         inside = self._inside(points)
         if not inside.all():
             if out_of_extent == "raise":
-                bad = points[np.argmin(inside)]
-                raise ExtentError(f"{int((~inside).sum())} point(s) lie outside the map extent "
-                                  f"{self._inner_lo.tolist()} … {self._inner_hi.tolist()} m, e.g. {bad.tolist()}; "
-                                  f"pass out_of_extent='drop' to count and drop them")
-            stats.dropped_out_of_extent = int((~inside).sum())
-            points, labels = points[inside], labels[inside]
-        return self._builder.build(np.ascontiguousarray(points, dtype=np.float32), origin, labels, stats,
-                                   free_beams)
-
-    def _keep_free_beams(self, free_beams, out_of_extent: str, stats: ScanStats) -> np.ndarray:
-        finite = np.all(np.isfinite(free_beams), axis=1)
-        stats.dropped_nonfinite += int((~finite).sum())
-        free_beams = free_beams[finite]
-        inside = self._inside(free_beams)
-        if not inside.all():
-            if out_of_extent == "raise":
-                raise ExtentError(f"{int((~inside).sum())} free beam end(s) lie outside the map extent "
-                                  f"{self._inner_lo.tolist()} … {self._inner_hi.tolist()} m; pass "
-                                  f"out_of_extent='drop' to count and drop them")
+                raise ExtentError(f"{int((~inside).sum())} {what} lie outside the map extent "
+                                  f"{self._inner_lo.tolist()} … {self._inner_hi.tolist()} m, e.g. "
+                                  f"{points[np.argmin(inside)].tolist()}; pass out_of_extent='drop' to count "
+                                  f"and drop them")
             stats.dropped_out_of_extent += int((~inside).sum())
-        return np.ascontiguousarray(free_beams[inside], dtype=np.float32)
+            points = points[inside]
+            labels = labels[inside] if labels is not None else None
+        return np.ascontiguousarray(points, dtype=np.float32), labels
 
     def insert_training(self, points, labels, out_of_extent: str = "raise") -> int:
         """Fuse ready training points with classes 0 … K−1 (0 = free space); returns how many."""
@@ -196,13 +189,8 @@ class BKIMap:
         labels = as_labels(labels, len(points), 0, self.num_class)
         if not np.all(np.isfinite(points)):
             raise ScanError(f"training points must be finite: {int((~np.isfinite(points)).any(1).sum())} are not")
-        inside = self._inside(points)
-        if not inside.all():
-            if out_of_extent == "raise":
-                raise ExtentError(f"{int((~inside).sum())} training point(s) lie outside the map extent "
-                                  f"{self._inner_lo.tolist()} … {self._inner_hi.tolist()} m")
-            points, labels = points[inside], labels[inside]
-        self._scatter(np.ascontiguousarray(points, dtype=np.float32), labels)
+        points, labels = self._finite_inside(points, labels, out_of_extent, ScanStats(), "training point(s)")
+        self._scatter(points, labels)
         return len(points)
 
     def _inside(self, points: np.ndarray) -> np.ndarray:

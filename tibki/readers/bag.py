@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import ScanError
 from .poses import quaternion_matrix
-from .scan import Scan
+from .scan import Scan, ScanReader
 
 CLOUD_TYPES = ("sensor_msgs/msg/PointCloud2",)
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry", "tf2_msgs/msg/TFMessage")
@@ -51,7 +51,7 @@ def cloud_to_numpy(msg, source: str):
     return points, labels
 
 
-class RosBag:
+class RosBag(ScanReader):
     """Clouds of a ROS1 (.bag) or ROS2 (folder / .db3 / .mcap) bag with their poses."""
 
     def __init__(self, path, cloud_topic: str = None, pose_topic: str = None, tf_child: str = None,
@@ -109,9 +109,6 @@ class RosBag:
 
     def __len__(self) -> int:
         return len(self.clouds)
-
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))
 
     def source_of(self, index: int) -> str:
         """The bag, topic and message of scan `index`."""

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScanError
-from .scan import Scan
+from .scan import Scan, ScanReader
 
 LASER_TAGS = ("FLASER", "RLASER")
 
 
-class CarmenLog:
+class CarmenLog(ScanReader):
     """The laser scans of a CARMEN log as 2-D world-frame Scans (hits and no-return beams)."""
 
     def __init__(self, path, no_return: float = None, fov_deg: float = 180.0):
@@ -51,9 +51,6 @@ class CarmenLog:
 
     def __len__(self) -> int:
         return len(self.records)
-
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))
 
     def source_of(self, index: int) -> str:
         """The log and record of scan `index`."""

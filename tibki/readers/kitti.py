@@ -15,7 +15,7 @@ import yaml
 from ..errors import ScanError
 from .pcd import natural_key
 from .poses import read_kitti_poses
-from .scan import Scan
+from .scan import Scan, ScanReader
 
 
 def read_calib_tr(path) -> np.ndarray:
@@ -48,7 +48,7 @@ def read_label_map(path) -> np.ndarray:
     return table
 
 
-class KittiSequence:
+class KittiSequence(ScanReader):
     """Scans of one KITTI odometry sequence, in the LiDAR frame with their LiDAR poses.
 
     labels: None (occupancy), "labels" or "predictions" (SemanticKITTI) with label_map YAML.
@@ -80,16 +80,6 @@ class KittiSequence:
             self.label_table = read_label_map(label_map)
             if not (self.folder / labels).is_dir():
                 raise ScanError(f"SemanticKITTI sequence '{self.folder}' has no {labels}/ folder")
-
-    def __len__(self) -> int:
-        return len(self.files)
-
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))
-
-    def source_of(self, index: int) -> str:
-        """The .bin file of scan `index`."""
-        return str(self.files[index])
 
     def __getitem__(self, index: int) -> Scan:
         path = self.files[index]

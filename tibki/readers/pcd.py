@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import ScanError
 from .poses import quaternion_matrix
-from .scan import Scan
+from .scan import Scan, ScanReader
 
 
 def natural_key(path: Path):
@@ -28,7 +28,7 @@ def quaternion_pose(viewpoint) -> np.ndarray:
     return pose
 
 
-class PcdFolder:
+class PcdFolder(ScanReader):
     """The *.pcd files of a folder in natural order (scan_2 before scan_10), as Scans."""
 
     def __init__(self, folder):
@@ -39,18 +39,8 @@ class PcdFolder:
         if not self.files:
             raise ScanError(f"PCD folder '{self.folder}' holds no .pcd files")
 
-    def __len__(self) -> int:
-        return len(self.files)
-
     def __getitem__(self, index: int) -> Scan:
         return self.read(self.files[index])
-
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))
-
-    def source_of(self, index: int) -> str:
-        """The file of scan `index`."""
-        return str(self.files[index])
 
     @staticmethod
     def read(path) -> Scan:

@@ -6,12 +6,12 @@ import numpy as np
 from ..errors import ScanError
 from .pcd import natural_key
 from .poses import read_poses
-from .scan import Scan
+from .scan import Scan, ScanReader
 
 SUFFIXES = (".ply", ".npy")
 
 
-class PointFolder:
+class PointFolder(ScanReader):
     """*.ply or *.npy scans (N×3 or N×4 with a label column) in natural order, one pose each."""
 
     def __init__(self, folder, poses=None):
@@ -27,16 +27,6 @@ class PointFolder:
         self.poses, self.timestamps = read_poses(poses_path)
         if len(self.poses) < len(self.files):
             raise ScanError(f"'{poses_path}' has {len(self.poses)} poses for {len(self.files)} scans")
-
-    def __len__(self) -> int:
-        return len(self.files)
-
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))
-
-    def source_of(self, index: int) -> str:
-        """The file of scan `index`."""
-        return str(self.files[index])
 
     def __getitem__(self, index: int) -> Scan:
         path = self.files[index]

@@ -33,3 +33,19 @@ class Scan:
         """Fuse this scan into a map; returns its ScanStats."""
         frame = {"origin": self.origin} if self.world_frame else {"pose": self.pose}
         return bki_map.insert_scan(self.points, labels=self.labels, free_beams=self.free_beams, **frame, **kwargs)
+
+
+class ScanReader:
+    """What every reader shares: iteration, and for file-per-scan readers len() and source_of()."""
+
+    files: list = []
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def source_of(self, index: int) -> str:
+        """Where scan `index` comes from (its file), for messages."""
+        return str(self.files[index])
