@@ -130,3 +130,35 @@ def write_ros2_bag(path, scans, cloud_topic="/cloud", odom_topic="/odom", frame=
                     covariance=cov))
             writer.write(odoms, sec * 10**9 + 20_000_000, store.serialize_cdr(msg, "nav_msgs/msg/Odometry"))
     return Path(path)
+
+
+def write_ros1_bag_with_tf(path, scans_sensor, poses, frame="velodyne", world="map"):
+    """A ROS1 bag of sensor-frame clouds and their poses as TF transforms world → frame."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from rosbags.typesys import get_types_from_msg
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    if "tf2_msgs/msg/TFMessage" not in store.types:
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    T = store.types
+    with Writer(Path(path)) as writer:
+        clouds = writer.add_connection("/velodyne_points", "sensor_msgs/msg/PointCloud2", typestore=store)
+        tf = writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=store)
+        for i, (points, pose) in enumerate(zip(scans_sensor, poses)):
+            stamp = T["builtin_interfaces/msg/Time"](sec=100 + i, nanosec=0)
+            header = T["std_msgs/msg/Header"](seq=i, stamp=stamp, frame_id=frame)
+            writer.write(clouds, (100 + i) * 10**9, store.serialize_ros1(_cloud_message(T, header, points),
+                                                                          "sensor_msgs/msg/PointCloud2"))
+            w = np.sqrt(max(1e-12, 1 + np.trace(pose[:3, :3]))) / 2  # rotation about z only in the tests
+            z = (pose[1, 0] - pose[0, 1]) / (4 * w)
+            transform = T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=pose[0, 3], y=pose[1, 3], z=pose[2, 3]),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=0, y=0, z=z, w=w))
+            stamped = T["geometry_msgs/msg/TransformStamped"](
+                header=T["std_msgs/msg/Header"](seq=i, stamp=stamp, frame_id=world), child_frame_id=frame,
+                transform=transform)
+            writer.write(tf, (100 + i) * 10**9, store.serialize_ros1(T["tf2_msgs/msg/TFMessage"](transforms=[stamped]),
+                                                                     "tf2_msgs/msg/TFMessage"))
+    return Path(path)

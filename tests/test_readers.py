@@ -193,3 +193,17 @@ def test_ros2_bag_with_odometry(tmp_path):
     assert len(bag) == 2 and bag.pose_topic == "/odom" and bag[0].world_frame
     np.testing.assert_array_equal(bag[1].points, scans[1][0])
     np.testing.assert_allclose(bag[1].origin, scans[1][1], atol=1e-9)
+
+
+def test_ros1_bag_with_tf_poses_and_sensor_frame_clouds(tmp_path, rng):
+    from dataset_writers import write_ros1_bag_with_tf
+    from tibki.readers import RosBag
+
+    poses = np.tile(np.eye(4), (2, 1, 1))
+    poses[1, :3, :3] = rotation_z(0.4)
+    poses[1, :3, 3] = [3.0, -1.0, 0.5]
+    clouds = [(rng.random((25, 3)) * 4).astype(np.float32) for _ in range(2)]
+    bag = RosBag(write_ros1_bag_with_tf(tmp_path / "tf.bag", clouds, poses))
+    assert bag.pose_topic == "/tf" and not bag[1].world_frame
+    np.testing.assert_allclose(bag[1].pose, poses[1], atol=1e-9)
+    np.testing.assert_array_equal(bag[1].points, clouds[1])
