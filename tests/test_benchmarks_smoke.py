@@ -12,3 +12,10 @@ def test_bench_insert_tiny(tmp_path):
     first = results[0]
     assert first["training_points"] > 0 and first["voxel_updates_per_point"] > 10
     assert first["tibki_update_training_points_per_s"] > 0 and first["ratio_update_vs_numpy"] > 0
+
+
+def test_bench_suite_tiny(tmp_path):
+    result = load("bench_suite").main(["--tiny", "--out", str(tmp_path)])
+    assert (tmp_path / "suite_tiny.json").is_file()
+    assert {v["figure"] for v in result["targets"]} >= {"update_training_points_per_s", "lidar_scans_per_s"}
+    assert all(v["measured"] > 0 for v in result["targets"] if v["figure"] != "first_scan_overhead_s")

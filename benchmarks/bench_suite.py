@@ -1,0 +1,203 @@
+"""The benchmark suite: tibki next to its baselines, in the same run, against the project's targets.
+
+Each thread count runs in its own process (Taichi is initialised once per process); a
+process runs twice so that its second run starts with a warm offline cache. Figures:
+end-to-end ms per 130k-point LiDAR scan and scans/s, update rate (training points and voxel
+updates per second), standard OctoMap insertPointCloud on the same scans (pyoctomap), the
+float64 numpy oracle and a numba-parallel scatter (bench_insert), semantic K = 20 at 0.3 m
+and K = 4 at 0.1 m, bytes per observed voxel, first-scan overhead with a warm cache, the
+2-D Intel log, and scaling over points per call. Writes JSON and a PNG next to it.
+
+    python benchmarks/bench_suite.py [--tiny] [--out benchmarks/results]
+"""
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+SHARED = HERE.parent.parent / "shared"
+
+
+def _timed(fn):
+    start = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - start, out
+
+
+def worker(threads: int, tiny: bool) -> dict:
+    """All in-process figures for one thread count."""
+    import taichi as ti
+
+    import tibki
+    from tibki.synthetic import synthetic_scan
+
+    tibki.init("cpu", threads=threads, offline_cache=True)
+    beams, azimuths, scans_n = (8, 256, 3) if tiny else (64, 2048, 6)
+    origins = [np.array([x, 0.3 * np.sin(x), 1.5]) for x in np.linspace(-6, 6, scans_n)]
+    scans = [(synthetic_scan(origin=o, beams=beams, azimuths=azimuths, max_range=30.0)[0], o) for o in origins]
+    out = {"threads": threads}
+
+    def sync():
+        ti.sync()
+
+    # first scan of this process (cache warm on the second run of the process) vs steady state
+    occupancy = tibki.BKIMap(tibki.MapConfig(max_range=30.0))
+    first, _ = _timed(lambda: (occupancy.insert_scan(*scans[0][:1], origin=scans[0][1]), sync()))
+    steady = []
+    for points, origin in scans[1:]:
+        t, stats = _timed(lambda: occupancy.insert_scan(points, origin=origin))
+        sync()
+        steady.append(t)
+    out["first_scan_s"], out["steady_scan_s"] = first, float(np.median(steady))
+    out["lidar_ms_per_scan"] = 1000 * out["steady_scan_s"]
+    out["lidar_scans_per_s"] = 1.0 / out["steady_scan_s"]
+    out["lidar_raw_points_per_s"] = len(scans[1][0]) / out["steady_scan_s"]
+    train = occupancy.training_from_scan(scans[1][0], origin=scans[1][1])
+    t, _ = _timed(lambda: (occupancy.insert_training(train.points, train.labels), sync()))
+    out["update_training_points_per_s"] = len(train.points) / t
+    stats = occupancy.stats()
+    out["occupancy_bytes_per_voxel"] = stats["bytes_per_observed_voxel"]
+    occupancy.destroy()
+
+    # semantic maps: update rate and memory
+    for name, cfg in (("semantic_k20", tibki.MapConfig(num_class=20, resolution=0.3, ell=0.3, sf2=10.0, max_range=30.0)),
+                      ("semantic_k4", tibki.MapConfig(num_class=4, resolution=0.1, ell=0.2, max_range=30.0))):
+        m = tibki.BKIMap(cfg)
+        labels = np.random.default_rng(0).integers(1, cfg.num_class, len(scans[1][0]))
+        train = m.training_from_scan(scans[1][0], origin=scans[1][1], labels=labels)
+        m.insert_training(train.points, train.labels)
+        sync()
+        t, _ = _timed(lambda: (m.insert_training(train.points, train.labels), sync()))
+        out[f"{name}_training_points_per_s"] = len(train.points) / t
+        out[f"{name}_bytes_per_voxel"] = m.stats()["bytes_per_observed_voxel"]
+        m.destroy()
+
+    # scaling over points per call
+    base = tibki.BKIMap(tibki.MapConfig(max_range=30.0))
+    train = base.training_from_scan(scans[1][0], origin=scans[1][1])
+    sizes = [10**3, 10**4] if tiny else [10**4, 10**5, 10**6, 4 * 10**6]
+    out["scaling"] = []
+    for n in sizes:
+        reps = int(np.ceil(n / len(train.points)))
+        pts = np.tile(train.points, (reps, 1))[:n]
+        lab = np.tile(train.labels, reps)[:n]
+        base.insert_training(pts[:1000], lab[:1000])
+        sync()
+        t, _ = _timed(lambda: (base.insert_training(pts, lab), sync()))
+        out["scaling"].append({"points": n, "training_points_per_s": n / t})
+    base.destroy()
+
+    # 2-D Intel log, counting and BKI at 0.135 m
+    log_path = SHARED / "data" / "intel" / "intel-corrected.log.gz"
+    if log_path.is_file():
+        from tibki.readers import CarmenLog
+
+        log = CarmenLog(log_path)
+        records = [log[i] for i in range(60 if tiny else len(log))]
+        for kernel in ("counting", "sparse"):
+            cfg = tibki.MapConfig(dim=2, kernel=kernel, resolution=0.135, ell=0.3, free_resolution=0.135,
+                                  free_margin=0.135, ds_resolution=-1, max_range=20.0)
+            m = tibki.BKIMap(cfg)
+            records[0].insert_into(m, out_of_extent="drop")
+            t, _ = _timed(lambda: [r.insert_into(m, out_of_extent="drop") for r in records[1:]])
+            out[f"intel_{kernel}_ms_per_scan"] = 1000 * t / (len(records) - 1)
+            m.destroy()
+
+    # standard OctoMap on the same scans (single-threaded library)
+    try:
+        import pyoctomap
+
+        tree = pyoctomap.OcTree(0.1)
+        tree.insertPointCloud(scans[0][0].astype(np.float64), scans[0][1], 30.0)
+        times = [_timed(lambda: tree.insertPointCloud(p.astype(np.float64), o, 30.0))[0] for p, o in scans[1:]]
+        out["octomap_ms_per_scan"] = 1000 * float(np.median(times))
+    except ImportError:
+        pass
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return out
+
+
+TARGETS = [  # (figure, target, how it is judged)
+    ("update_training_points_per_s", 3e6, "≥ 3 M training points/s with 2 threads"),
+    ("lidar_scans_per_s", 10.0, "≥ 10 scans/s end to end on 130k-point scans"),
+    ("octomap_speedup", 10.0, "≥ 10× OctoMap insertPointCloud end to end"),
+    ("semantic_k20_training_points_per_s", 1e6, "semantic K = 20 ≥ 1 M training points/s"),
+    ("occupancy_bytes_per_voxel", 24.0, "≤ 24 bytes per observed voxel (occupancy)"),
+    ("semantic_k20_bytes_per_voxel", 4 * 20 + 16.0, "≤ 4·K + 16 bytes per observed voxel (K = 20)"),
+    ("first_scan_overhead_s", 1.0, "first scan of a warm-cached run within 1 s of a steady-state scan"),
+]
+
+
+def main(args=None) -> dict:
+    """Run the workers, print the table of figures against the targets, write JSON and PNG."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tiny", action="store_true")
+    parser.add_argument("--out", default=str(HERE / "results"))
+    parser.add_argument("--worker", type=int, help=argparse.SUPPRESS)
+    opts = parser.parse_args(args)
+    if opts.worker:
+        print(json.dumps(worker(opts.worker, opts.tiny)))
+        return {}
+    runs = {}
+    for threads in (1, 2):
+        for attempt in ("cold", "warm"):  # the second process finds the offline cache warm
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(threads)] + (["--tiny"] if opts.tiny else [])
+            done = subprocess.run(cmd, capture_output=True, text=True, check=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            runs[f"{threads}_{attempt}"] = json.loads(done.stdout.strip().splitlines()[-1])
+    two = dict(runs["2_warm"])
+    two["first_scan_overhead_s"] = two["first_scan_s"] - two["steady_scan_s"]
+    two["cold_first_scan_s"] = runs["2_cold"]["first_scan_s"]
+    if "octomap_ms_per_scan" in two:
+        two["octomap_speedup"] = two["octomap_ms_per_scan"] / two["lidar_ms_per_scan"]
+    two["thread_scaling_update"] = two["update_training_points_per_s"] / runs["1_warm"]["update_training_points_per_s"]
+    print(f"{'target':<66} {'measured':>12} {'met':>5}")
+    verdicts = []
+    for key, target, text in TARGETS:
+        if key not in two:
+            continue
+        value = two[key]
+        met = value <= target if "bytes" in key or "overhead" in key else value >= target
+        verdicts.append({"figure": key, "target": target, "measured": value, "met": bool(met), "text": text})
+        print(f"{text:<66} {value:>12.4g} {'yes' if met else 'NO':>5}")
+    print(f"update rate 2 threads / 1 thread: {two['thread_scaling_update']:.2f}; "
+          f"cold first scan {two['cold_first_scan_s']:.2f} s; OctoMap {two.get('octomap_ms_per_scan', float('nan')):.0f} "
+          f"ms/scan vs tibki {two['lidar_ms_per_scan']:.0f} ms/scan")
+    result = {"machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count()},
+              "tiny": opts.tiny, "runs": runs, "summary": two, "targets": verdicts}
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    name = "suite_tiny" if opts.tiny else "suite"
+    (out / f"{name}.json").write_text(json.dumps(result, indent=2))
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for threads in (1, 2):
+            rows = runs[f"{threads}_warm"]["scaling"]
+            ax.semilogx([r["points"] for r in rows], [r["training_points_per_s"] / 1e6 for r in rows], "o-",
+                        label=f"tibki, {threads} thread(s)")
+        ax.set_xlabel("training points per call")
+        ax.set_ylabel("M training points / s")
+        ax.legend()
+        ax.grid(True, alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / f"{name}_scaling.png", dpi=100)
+        plt.close(fig)
+    except ImportError:
+        pass
+    return result
+
+
+if __name__ == "__main__":
+    main()
