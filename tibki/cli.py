@@ -85,13 +85,15 @@ def fuse(
     started = time.perf_counter()
     import tibki
     from tibki import pipeline
-    from tibki.exports import FORMATS as EXPORTS, export_map
+    from tibki.exports import check_export, export_map
     from tibki.readers import open_dataset
 
     exports = [e for e in export.split(",") if e]
-    bad = [e for e in exports if e not in EXPORTS]
-    if bad:
-        _fail(f"unknown export(s) {bad}; choose from {EXPORTS}")
+    for name in exports:  # before fusing, not after
+        try:
+            check_export(name)
+        except ValueError as exc:
+            _fail(str(exc))
     try:
         reader = open_dataset(dataset, fmt, label_map=label_map, labels=labels, poses=poses)
         base = tibki.MapConfig.from_yaml(config) if config else (tibki.preset(preset) if preset else tibki.MapConfig())

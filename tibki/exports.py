@@ -9,17 +9,22 @@ from .mapfile import atomic_write
 FORMATS = ("csv", "ply", "bt", "ot", "png")
 
 
-def export_map(bki_map, fmt: str, path, color_by: str = "height") -> Path:
-    """Write the map as `fmt` (csv, ply, bt, ot, png) to path; returns the path."""
+def check_export(fmt: str) -> None:
+    """Raise ValueError naming the format, or the library it needs that is not installed."""
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}; choose one of {FORMATS}")
-    path = Path(path)
     needs = {"ply": ("open3d", "matplotlib"), "bt": ("pyoctomap",), "ot": ("pyoctomap",), "png": ("matplotlib",)}
     for module in needs.get(fmt, ()):
         try:
             __import__(module)
         except ImportError:
             raise ValueError(f"{fmt} export needs {module}: pip install 'tibki[io]'") from None
+
+
+def export_map(bki_map, fmt: str, path, color_by: str = "height") -> Path:
+    """Write the map as `fmt` (csv, ply, bt, ot, png) to path; returns the path."""
+    path = Path(path)
+    check_export(fmt)
     writer = {"csv": to_csv, "ply": to_ply, "bt": to_bt, "ot": to_ot, "png": to_png}[fmt]
     if fmt == "ply":
         writer(bki_map, path, color_by=color_by)
