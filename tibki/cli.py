@@ -86,7 +86,7 @@ def fuse(
     import tibki
     from tibki import pipeline
     from tibki.exports import check_export, export_map
-    from tibki.readers import open_dataset
+    from tibki.readers import detect_format, open_dataset
 
     exports = [e for e in export.split(",") if e]
     for name in exports:  # before fusing, not after
@@ -95,6 +95,7 @@ def fuse(
         except ValueError as exc:
             _fail(str(exc))
     try:
+        fmt = fmt or detect_format(dataset)
         reader = open_dataset(dataset, fmt, label_map=label_map, labels=labels, poses=poses)
         base = tibki.MapConfig.from_yaml(config) if config else (tibki.preset(preset) if preset else tibki.MapConfig())
         values = dict(resolution=resolution, sf2=sf2, ell=ell, free_resolution=free_resolution,
@@ -102,7 +103,7 @@ def fuse(
                       occupied_thresh=occupied_thresh, var_thresh=var_thresh, prior_A=prior_a, prior_B=prior_b,
                       num_class=num_class, kernel=kernel)
         changes = {k: v for k, v in values.items() if v is not None}
-        dim = 2 if type(reader).__name__ == "CarmenLog" else 3
+        dim = 2 if fmt == "carmen" else 3
         if dim != base.dim:
             changes["dim"] = dim
         cfg = base.replace(**changes)
@@ -151,7 +152,7 @@ def fuse(
     bki_map.save(outdir / "map.npz")
     cfg.save_yaml(outdir / "config.yaml")
     written = [str(export_map(bki_map, e, outdir / f"map.{e}")) for e in exports]
-    summary = {"dataset": str(dataset), "format": fmt or type(reader).__name__, "scans": len(indices),
+    summary = {"dataset": str(dataset), "format": fmt, "scans": len(indices),
                **report.to_dict(), **pipeline.voxel_summary(bki_map),
                "seconds_total": time.perf_counter() - started, "arch": arch, "threads": threads,
                "map": str(outdir / "map.npz"), "exports": written}
