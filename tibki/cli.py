@@ -18,6 +18,8 @@ OVERRIDES = {"resolution": float, "sf2": float, "ell": float, "free_resolution":
 
 
 class OnError(str, Enum):
+    """What fuse does with a scan it cannot read: stop, or record it and go on."""
+
     raise_ = "raise"
     skip = "skip"
 
