@@ -230,9 +230,10 @@ def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up
                       voxels=voxels)
 
 
-def release_grid(grid: SparseGrid) -> None:
-    """Clear a grid and give its slot back to the arena."""
-    grid.clear()
+def release_grid(grid: SparseGrid, cleared: bool = False) -> None:
+    """Clear a grid (unless the caller just did) and give its slot back to the arena."""
+    if not cleared:
+        grid.clear()
     grid.arena.free_slots.append(grid.slot)
 
 

@@ -58,6 +58,7 @@ class TrainingBuilder:
         self.dim = config.dim
         self.ds = float(config.ds_resolution)
         self._grid: SparseGrid = None
+        self._dirty = False  # the scratch grid holds marks that no clear() has removed yet
         self._inv_ds = np.float32(1.0) / np.float32(self.ds) if self.ds > 0 else np.float32(1.0)
         self._key_lo = np.zeros(self.dim, np.int32)
         self._extent = np.ones(self.dim, np.int64)
@@ -80,9 +81,9 @@ class TrainingBuilder:
         return self._grid
 
     def destroy(self) -> None:
-        """Return the scratch grid to the pool."""
+        """Return the scratch grid to its arena (cleared, unless every pass already cleared it)."""
         if self._grid is not None:
-            release_grid(self._grid)
+            release_grid(self._grid, cleared=not self._dirty)
             self._grid = None
 
     # --- the recipe -------------------------------------------------------------
@@ -166,6 +167,7 @@ class TrainingBuilder:
         """Mark cells, number them, accumulate sums and label counts, return centroids and labels."""
         grid = self._scratch()
         no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, num_labels), np.int32)
+        self._dirty = True
         visit(ds_kernels.MARK, no_sums, no_counts)
         counter = np.zeros(1, np.int32)
         ds_kernels.number_slots(grid.field, grid.blocks, grid.leaf, counter, grid.index_lo, grid.index_hi)
@@ -174,6 +176,7 @@ class TrainingBuilder:
         label_counts = np.zeros((cells, num_labels), np.int32)
         visit(ds_kernels.ACCUMULATE, sums, label_counts)
         grid.clear()
+        self._dirty = False
         centroids = np.empty((cells, self.dim), np.float32)
         labels = np.empty(cells, np.int32)
         ds_kernels.finish_centroids(sums, label_counts, centroids, labels)
