@@ -86,14 +86,14 @@ def baselines(points, labels, threads: int) -> dict:
     return out
 
 
-def worker(threads: int, tiny: bool, cache: bool = True, extras: bool = False) -> dict:
-    """All in-process figures for one thread count (extras: baselines and map-size scaling)."""
+def worker(threads: int, tiny: bool, cache: bool = True, extras: bool = False, arch: str = "cpu") -> dict:
+    """All in-process figures for one thread count (extras: the numpy and numba baselines)."""
     import taichi as ti
 
     import tibki
     from tibki.synthetic import synthetic_scan
 
-    tibki.init("cpu", threads=threads, offline_cache=cache)
+    tibki.init(arch, threads=threads if arch == "cpu" else 0, offline_cache=cache)
     beams, azimuths, scans_n = (8, 256, 3) if tiny else (64, 2048, 6)
     origins = [np.array([x, 0.3 * np.sin(x), 1.5]) for x in np.linspace(-6, 6, scans_n)]
     scans = [(synthetic_scan(origin=o, beams=beams, azimuths=azimuths, max_range=30.0)[0], o) for o in origins]
@@ -117,6 +117,13 @@ def worker(threads: int, tiny: bool, cache: bool = True, extras: bool = False) -
     train = occupancy.training_from_scan(scans[1][0], origin=scans[1][1])
     t, _ = _timed(lambda: (occupancy.insert_training(train.points, train.labels), sync()))
     out["update_training_points_per_s"] = len(train.points) / t
+    out["training_points_per_s_end_to_end"] = len(train.points) / out["steady_scan_s"]
+    reach = int(np.ceil(0.2 / 0.1)) + 1
+    offsets = np.stack(np.meshgrid(*[np.arange(-reach, reach + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    sample = train.points[:2000].astype(np.float64)
+    centres = (np.floor(sample / 0.1)[:, None, :] + offsets[None] + 0.5) * 0.1
+    per_point = float(np.mean(np.sum(np.linalg.norm(centres - sample[:, None, :], axis=2) < 0.2, axis=1)))
+    out["voxel_updates_per_s"] = out["update_training_points_per_s"] * per_point
     if extras:
         out.update(baselines(train.points, train.labels, threads))
     stats = occupancy.stats()
@@ -151,6 +158,18 @@ def worker(threads: int, tiny: bool, cache: bool = True, extras: bool = False) -
         out["scaling"].append({"points": n, "training_points_per_s": n / t})
     base.destroy()
 
+    # the 12 sim_structured scans with the original parameters
+    folder = SHARED / "data" / "sim_structured"
+    if folder.is_dir():
+        from tibki.readers import PcdFolder
+
+        records = list(PcdFolder(folder))
+        m = tibki.BKIMap(tibki.preset("la3dm_sim_structured"))
+        records[0].insert_into(m)
+        t, _ = _timed(lambda: ([r.insert_into(m) for r in records[1:]], sync()))
+        out["sim_structured_ms_per_scan"] = 1000 * t / (len(records) - 1)
+        m.destroy()
+
     # 2-D Intel log, counting and BKI at 0.135 m
     log_path = SHARED / "data" / "intel" / "intel-corrected.log.gz"
     if log_path.is_file():
@@ -181,6 +200,13 @@ def worker(threads: int, tiny: bool, cache: bool = True, extras: bool = False) -
     return out
 
 
+def cuda_present() -> bool:
+    """Whether Taichi starts on CUDA here (probed in a subprocess: ti.init falls back to the CPU)."""
+    code = "import taichi as ti; ti.init(arch=ti.cuda); print(ti.lang.impl.current_cfg().arch == ti.cuda)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    return done.returncode == 0 and done.stdout.strip().endswith("True")
+
+
 TARGETS = [  # (figure, target, how it is judged)
     ("update_training_points_per_s", 3e6, "≥ 3 M training points/s with 2 threads"),
     ("update_vs_numba", 2.0, "update ≥ 2× a numba-parallel scatter"),
@@ -203,6 +229,7 @@ def main(args=None) -> dict:
     parser.add_argument("--no-cache", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--extras", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--map-sizes", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--arch", default="cpu", help=argparse.SUPPRESS)
     opts = parser.parse_args(args)
     if opts.worker and opts.map_sizes:  # alone in its process: a 10^8-voxel map needs the memory
         import taichi as ti
@@ -213,7 +240,8 @@ def main(args=None) -> dict:
         print(json.dumps({"map_size_scaling": map_size_scaling(opts.tiny, ti.sync)}))
         return {}
     if opts.worker:
-        print(json.dumps(worker(opts.worker, opts.tiny, cache=not opts.no_cache, extras=opts.extras)))
+        print(json.dumps(worker(opts.worker, opts.tiny, cache=not opts.no_cache, extras=opts.extras,
+                                arch=opts.arch)))
         return {}
     runs = {}
     # (name, threads, flags): the first process fills the offline cache, the warm ones find it
@@ -224,6 +252,11 @@ def main(args=None) -> dict:
             (["--tiny"] if opts.tiny else [])
         done = subprocess.run(cmd, capture_output=True, text=True, check=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
         runs[name] = json.loads(done.stdout.strip().splitlines()[-1])
+    if cuda_present():
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "1", "--arch", "cuda"] + \
+            (["--tiny"] if opts.tiny else [])
+        done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        runs["cuda"] = json.loads(done.stdout.strip().splitlines()[-1])
     two = dict(runs["2_warm"])
     two["map_size_scaling"] = runs["2_map_sizes"]["map_size_scaling"]
     two["first_scan_overhead_s"] = two["first_scan_s"] - two["steady_scan_s"]
@@ -246,6 +279,14 @@ def main(args=None) -> dict:
     for row in two.get("map_size_scaling", []):
         print(f"map of {row['voxels']:.3g} voxels: {row['training_points_per_s'] / 1e6:.2f} M training pts/s, "
               f"{row['bytes_per_voxel']:.1f} B/voxel" + (f", extract {row['extract_s']:.2f} s" if "extract_s" in row else ""))
+    if "cuda" in runs:
+        print(f"CUDA: update {runs['cuda']['update_training_points_per_s'] / 1e6:.2f} M training pts/s, "
+              f"{runs['cuda']['lidar_ms_per_scan']:.0f} ms/scan")
+    print(f"voxel updates/s {two['voxel_updates_per_s']:.3g}; end-to-end training pts/s "
+          f"{two['training_points_per_s_end_to_end']:.3g}; sim_structured {two.get('sim_structured_ms_per_scan', float('nan')):.1f} "
+          f"ms/scan; Intel {two.get('intel_counting_ms_per_scan', float('nan')):.1f} / "
+          f"{two.get('intel_sparse_ms_per_scan', float('nan')):.1f} ms/scan (counting / BKI); peak RSS "
+          f"{two['peak_rss_mb']:.0f} MB")
     print(f"update rate 2 threads / 1 thread: {two['thread_scaling_update']:.2f}; "
           f"cold first scan {two['cold_first_scan_s']:.2f} s; OctoMap {two.get('octomap_ms_per_scan', float('nan')):.0f} "
           f"ms/scan vs tibki {two['lidar_ms_per_scan']:.0f} ms/scan")

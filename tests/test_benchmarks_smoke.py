@@ -19,3 +19,8 @@ def test_bench_suite_tiny(tmp_path):
     assert (tmp_path / "suite_tiny.json").is_file()
     assert {v["figure"] for v in result["targets"]} >= {"update_training_points_per_s", "lidar_scans_per_s"}
     assert all(v["measured"] > 0 for v in result["targets"] if v["figure"] != "first_scan_overhead_s")
+
+
+def test_bench_layout_tiny():
+    rows = load("bench_layout").main(["--tiny"])
+    assert [r["leaf"] for r in rows] == [4, 8] and all(r["training_points_per_s"] > 0 for r in rows)
