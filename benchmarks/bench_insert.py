@@ -103,15 +103,15 @@ def bench_workload(name, scans, config, threads, repeats, oracle_points, numba_r
                               config.num_class)
     t_oracle = (time.perf_counter() - start) * len(points) / len(points[sample])
     # voxel updates per training point, counted exactly by the oracle on the sample
-    updates_per_point = _updates_per_point(points[sample], config)
+    per_point = updates_per_point(points[sample], config)
     result = {
         "workload": name, "scans": len(scans), "raw_points": raw_points, "training_points": len(points),
-        "voxel_updates_per_point": updates_per_point,
+        "voxel_updates_per_point": per_point,
         "tibki_ms_per_scan": 1000 * t_end_to_end / len(scans),
         "tibki_raw_points_per_s": raw_points / t_end_to_end,
         "tibki_training_points_per_s_end_to_end": len(points) / t_end_to_end,
         "tibki_update_training_points_per_s": len(points) / t_scatter,
-        "tibki_voxel_updates_per_s": len(points) * updates_per_point / t_scatter,
+        "tibki_voxel_updates_per_s": len(points) * per_point / t_scatter,
         "numpy_oracle_training_points_per_s": len(points) / t_oracle,
     }
     result["ratio_update_vs_numpy"] = result["tibki_update_training_points_per_s"] / result[
@@ -128,7 +128,8 @@ def bench_workload(name, scans, config, threads, repeats, oracle_points, numba_r
     return result
 
 
-def _updates_per_point(points, config) -> float:
+def updates_per_point(points, config) -> float:
+    """Mean number of voxel centres within ℓ of a training point (first 2,000 points)."""
     reach = int(np.ceil(config.ell / config.resolution)) + 1
     grid = np.stack(np.meshgrid(*[np.arange(-reach, reach + 1)] * points.shape[1], indexing="ij"), -1)
     grid = grid.reshape(-1, points.shape[1])

@@ -69,8 +69,7 @@ def map_size_scaling(tiny: bool, sync) -> list:
 
 def baselines(points, labels, threads: int) -> dict:
     """The float64 numpy oracle and the numba-parallel scatter on the same training points."""
-    sys.path.insert(0, str(HERE))
-    from bench_insert import numba_scatter_factory
+    from bench_insert import numba_scatter_factory  # benchmarks/ is on sys.path (see worker)
 
     from tibki.oracle import oracle_counts
 
@@ -118,11 +117,10 @@ def worker(threads: int, tiny: bool, cache: bool = True, extras: bool = False, a
     t, _ = _timed(lambda: (occupancy.insert_training(train.points, train.labels), sync()))
     out["update_training_points_per_s"] = len(train.points) / t
     out["training_points_per_s_end_to_end"] = len(train.points) / out["steady_scan_s"]
-    reach = int(np.ceil(0.2 / 0.1)) + 1
-    offsets = np.stack(np.meshgrid(*[np.arange(-reach, reach + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    sample = train.points[:2000].astype(np.float64)
-    centres = (np.floor(sample / 0.1)[:, None, :] + offsets[None] + 0.5) * 0.1
-    per_point = float(np.mean(np.sum(np.linalg.norm(centres - sample[:, None, :], axis=2) < 0.2, axis=1)))
+    sys.path.insert(0, str(HERE))
+    from bench_insert import updates_per_point
+
+    per_point = updates_per_point(train.points, tibki.MapConfig())
     out["voxel_updates_per_s"] = out["update_training_points_per_s"] * per_point
     if extras:
         out.update(baselines(train.points, train.labels, threads))

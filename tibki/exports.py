@@ -36,15 +36,31 @@ def export_map(bki_map, fmt: str, path, color_by: str = "height") -> Path:
 def to_csv(bki_map, path) -> None:
     """CSV of observed voxel centres: x,y,z,prob,var,state,class (z = 0 for 2-D maps)."""
     table = bki_map.extract().sorted()
-    centers = table.centers
-    if centers.shape[1] == 2:
-        centers = np.column_stack([centers, np.zeros(len(centers))])
+    centers = _xyz(table.centers)
     states = np.array(STATE_NAMES)[table.state]
     lines = ["x,y,z,prob,var,state,class"]
     lines += [f"{x:.4f},{y:.4f},{z:.4f},{p:.6g},{v:.6g},{s},{c}" for (x, y, z), p, v, s, c in
               zip(centers, table.prob, table.var, states, table.label)]
     text = ("\n".join(lines) + "\n").encode()
     atomic_write(path, lambda handle: handle.write(text))
+
+
+def _xyz(centers: np.ndarray) -> np.ndarray:
+    """(M, 3) centres; 2-D maps get z = 0."""
+    return np.column_stack([centers, np.zeros(len(centers))]) if centers.shape[1] == 2 else centers
+
+
+def _write_by_name(path, write, library: str) -> None:
+    """Atomic write for libraries that take a file name: write(tmp_name) → bool, then rename."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
+    try:
+        if not write(str(tmp)):
+            raise OSError(f"{library} could not write '{path}'")
+        tmp.replace(path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def _colors(table, color_by: str) -> np.ndarray:
@@ -66,24 +82,11 @@ def to_ply(bki_map, path, color_by: str = "height") -> None:
     import open3d as o3d
 
     table = bki_map.extract()
-    occupied = table.state == OCCUPIED
-    centers = table.centers[occupied]
-    if centers.shape[1] == 2:
-        centers = np.column_stack([centers, np.zeros(len(centers))])
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centers))
-    if occupied.any():
-        sub = type(table)(table.keys[occupied], table.counts[occupied],
-                          type(table.posterior)(**{k: v[occupied] for k, v in vars(table.posterior).items()}),
-                          table.resolution, table.priors)
-        cloud.colors = o3d.utility.Vector3dVector(_colors(sub, color_by))
-    tmp = Path(path).with_name(f".{Path(path).name}.tmp.ply")
-    try:
-        if not o3d.io.write_point_cloud(str(tmp), cloud):
-            raise OSError(f"open3d could not write '{path}'")
-        tmp.replace(path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    occupied = table.select(table.state == OCCUPIED)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(_xyz(occupied.centers)))
+    if len(occupied):
+        cloud.colors = o3d.utility.Vector3dVector(_colors(occupied, color_by))
+    _write_by_name(path, lambda name: o3d.io.write_point_cloud(name, cloud), "open3d")
 
 
 def octree_of(bki_map):
@@ -105,15 +108,7 @@ def octree_of(bki_map):
 
 
 def _write_octree(tree, path, binary: bool) -> None:
-    tmp = Path(path).with_name(f".{Path(path).name}.tmp{Path(path).suffix}")
-    try:
-        written = tree.writeBinary(str(tmp)) if binary else tree.write(str(tmp))
-        if not written:
-            raise OSError(f"pyoctomap could not write '{path}'")
-        tmp.replace(path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    _write_by_name(path, tree.writeBinary if binary else tree.write, "pyoctomap")
 
 
 def to_bt(bki_map, path) -> None:

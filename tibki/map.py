@@ -21,6 +21,12 @@ from .voxels import Posterior, VoxelTable
 OUT_OF_EXTENT = ("raise", "drop")
 
 
+def check_out_of_extent(policy: str) -> None:
+    """Raise ValueError unless policy is "raise" or "drop"."""
+    if policy not in OUT_OF_EXTENT:
+        raise ValueError(f"out_of_extent must be one of {OUT_OF_EXTENT}, got {policy!r}")
+
+
 class BKIMap:
     """A continuous occupancy or semantic map by Bayesian kernel inference.
 
@@ -130,17 +136,12 @@ class BKIMap:
                            out_of_extent: str = "raise", free_beams=None) -> TrainingSet:
         """The training set insert_scan would fuse, without touching the map."""
         self._require_alive()
-        if out_of_extent not in OUT_OF_EXTENT:
-            raise ValueError(f"out_of_extent must be one of {OUT_OF_EXTENT}, got {out_of_extent!r}")
-        if free_beams is not None and len(free_beams):
-            free_beams = as_points(free_beams, self.dim, "free_beams")
-            if np.size(points) == 0:
-                points = np.empty((0, self.dim), np.float32)
-            else:
-                points = as_points(points, self.dim)
-        else:
-            free_beams = None
-            points = as_points(points, self.dim)
+        check_out_of_extent(out_of_extent)
+        has_free = free_beams is not None and np.size(free_beams) > 0
+        free_beams = as_points(free_beams, self.dim, "free_beams") if has_free else None
+        # a scan may be all no-return beams; otherwise it needs points
+        points = np.empty((0, self.dim), np.float32) if has_free and np.size(points) == 0 \
+            else as_points(points, self.dim)
         if (origin is None) == (pose is None):
             raise ScanError("give exactly one of origin (world-frame points) or pose (sensor-frame points)")
         if pose is not None:
@@ -183,8 +184,7 @@ class BKIMap:
     def insert_training(self, points, labels, out_of_extent: str = "raise") -> int:
         """Fuse ready training points with classes 0 … K−1 (0 = free space); returns how many."""
         self._require_alive()
-        if out_of_extent not in OUT_OF_EXTENT:
-            raise ValueError(f"out_of_extent must be one of {OUT_OF_EXTENT}, got {out_of_extent!r}")
+        check_out_of_extent(out_of_extent)
         points = as_points(points, self.dim)
         labels = as_labels(labels, len(points), 0, self.num_class)
         if not np.all(np.isfinite(points)):

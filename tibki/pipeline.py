@@ -86,7 +86,7 @@ def fuse_scans(bki_map: BKIMap, reader, indices, report: FuseReport, on_error: s
         except (TibkiError, OSError, ValueError) as exc:
             if on_error != "skip":
                 raise
-            report.skipped.append({"scan": int(index), "source": getattr(reader, "source_of", lambda i: "")(index),
+            report.skipped.append({"scan": int(index), "source": reader.source_of(index),
                                    "error": str(exc)})
             stats = None
         if stats is not None:

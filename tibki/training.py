@@ -50,6 +50,13 @@ class TrainingSet:
     stats: ScanStats = field(default_factory=ScanStats)
 
 
+def _cut_beams(ends: np.ndarray, origin: np.ndarray, max_range: float) -> np.ndarray:
+    """Beam ends moved towards the origin so that no beam is longer than max_range."""
+    offsets = ends - origin
+    lengths = np.linalg.norm(offsets, axis=1, keepdims=True)
+    return (origin + offsets * np.minimum(1.0, max_range / np.maximum(lengths, 1e-30))).astype(np.float32)
+
+
 class TrainingBuilder:
     """Turns scans into training sets; owns a scratch sparse grid at ds_resolution."""
 
@@ -63,12 +70,12 @@ class TrainingBuilder:
         self._key_lo = np.zeros(self.dim, np.int32)
         self._extent = np.ones(self.dim, np.int64)
 
-    def _cover(self, hits: np.ndarray, origin: np.ndarray) -> None:
-        # The scratch grid covers this scan's cells only (free samples lie between origin and hits).
+    def _cover(self, origin: np.ndarray, *ends: np.ndarray) -> None:
+        # The scratch grid covers this scan's cells only (free samples lie between origin and ends).
         if self.ds > 0:
             # floor(x · inv_ds) is monotonic in x, so the corner cells come from the corner points
-            lo = np.minimum(hits.min(axis=0), origin).astype(np.float32)
-            hi = np.maximum(hits.max(axis=0), origin).astype(np.float32)
+            lo = np.min([origin] + [e.min(axis=0) for e in ends if len(e)], axis=0).astype(np.float32)
+            hi = np.max([origin] + [e.max(axis=0) for e in ends if len(e)], axis=0).astype(np.float32)
             cell_lo, cell_hi = np.floor(lo * self._inv_ds), np.floor(hi * self._inv_ds)
             self._key_lo = (cell_lo - 1).astype(np.int32)
             self._extent = (cell_hi - cell_lo + 3).astype(np.int64)
@@ -102,7 +109,7 @@ class TrainingBuilder:
 
     def _build(self, hits, origin, labels, stats, free_beams) -> TrainingSet:
         cfg = self.config
-        self._cover(np.concatenate([hits, free_beams]), origin)
+        self._cover(origin, hits, free_beams)
         if self.ds > 0:
             hits, labels = self.downsample(hits, labels, cfg.num_class)
         origin32 = origin.astype(np.float32)
@@ -112,14 +119,10 @@ class TrainingBuilder:
             far = ranges > cfg.max_range
             stats.dropped_max_range = int(far.sum())
             if cfg.max_range_free and far.any():
-                unit = (hits[far] - origin32) / ranges[far, None]
-                far_ends = (origin32 + unit * np.float32(cfg.max_range)).astype(np.float32)
+                far_ends = _cut_beams(hits[far], origin32, cfg.max_range)
             hits, labels = hits[~far], labels[~far]
         if len(free_beams) and cfg.max_range > 0:
-            offsets = free_beams - origin32
-            lengths = np.linalg.norm(offsets, axis=1, keepdims=True)
-            scale = np.minimum(1.0, cfg.max_range / np.maximum(lengths, 1e-30))
-            free_beams = (origin32 + offsets * scale).astype(np.float32)
+            free_beams = _cut_beams(free_beams, origin32, cfg.max_range)
         stats.free_beams = len(free_beams)
         beams = np.ascontiguousarray(np.concatenate([hits, far_ends, free_beams]), dtype=np.float32)
         free = self.free_samples(beams, origin32, len(hits)) if len(beams) else np.empty((0, self.dim), np.float32)

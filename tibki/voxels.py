@@ -66,8 +66,11 @@ class VoxelTable:
             return getattr(self.__dict__["posterior"], name)
         raise AttributeError(name)
 
+    def select(self, index) -> "VoxelTable":
+        """The voxels picked by a boolean mask or an index array, in that order."""
+        post = Posterior(**{k: v[index] for k, v in vars(self.posterior).items()})
+        return VoxelTable(self.keys[index], self.counts[index], post, self.resolution, self.priors)
+
     def sorted(self) -> "VoxelTable":
         """The same voxels in lexicographic key order (extraction order varies between runs)."""
-        order = np.lexsort(self.keys.T[::-1])
-        post = Posterior(**{k: v[order] for k, v in vars(self.posterior).items()})
-        return VoxelTable(self.keys[order], self.counts[order], post, self.resolution, self.priors)
+        return self.select(np.lexsort(self.keys.T[::-1]))
