@@ -101,7 +101,8 @@ def _free_sample(slots: ti.template(), x, n, b, mode: ti.template(), inv_ds, key
 
 @ti.kernel
 def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types.ndarray(dtype=ti.f32, ndim=1),
-                       free_res: ti.f32, margin: ti.f32, hit_beams: ti.i32, mode: ti.template(), inv_ds: ti.f32,
+                       free_res: ti.f32, margin: ti.f32, span: ti.f32, hit_beams: ti.i32, mode: ti.template(),
+                       inv_ds: ti.f32,
                        key_lo: Keys,
                        sums: ti.types.ndarray(dtype=ti.f64, ndim=2),
                        label_counts: ti.types.ndarray(dtype=ti.i32, ndim=2),
@@ -110,7 +111,8 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
 
     The first hit_beams beams end at a hit and stop `margin` short of it (l = range − margin;
     margin 0 is the original recipe); the rest are beams without a return, sampled to their end.
-    The origin counts once per beam, as in the original code. Modes: MARK and
+    The origin counts once per beam, as in the original code. With span > 0 a beam keeps only
+    the samples within span of its end (the same lattice d = k·r, the origin only if l ≤ span). Modes: MARK and
     ACCUMULATE work on slots; COUNT writes each beam's sample count to offsets[b];
     WRITE stores beam b's samples at out[offsets[b]…] (offsets exclusive prefix sums).
     """
@@ -122,9 +124,13 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
         direction = (x - o) / ti.max(length, 1e-30)
         if b < hit_beams:
             length -= margin
-        _free_sample(slots, o, 0, b, mode, inv_ds, key_lo, sums, label_counts, offsets, out, dim)
-        n = 1
+        n = 0
         d = free_res
+        if span <= 0.0 or length <= span:
+            _free_sample(slots, o, 0, b, mode, inv_ds, key_lo, sums, label_counts, offsets, out, dim)
+            n = 1
+        else:
+            d = ti.max(free_res, ti.ceil((length - span) / free_res) * free_res)
         while d < length:
             _free_sample(slots, o + direction * d, n, b, mode, inv_ds, key_lo, sums, label_counts, offsets, out, dim)
             n += 1

@@ -3,18 +3,8 @@ import gzip
 from pathlib import Path
 
 import numpy as np
-from pypcd4 import Encoding, PointCloud
 
-
-def write_pcd(path, points, viewpoint, labels=None, encoding=Encoding.BINARY):
-    """A PCD file with x y z (and label) and a VIEWPOINT."""
-    if labels is None:
-        cloud = PointCloud.from_xyz_points(points)
-    else:
-        fields, types = ("x", "y", "z", "label"), (np.float32, np.float32, np.float32, np.uint32)
-        cloud = PointCloud.from_points([*points.T, labels], fields, types)
-    cloud.metadata.viewpoint = tuple(viewpoint)
-    cloud.save(path, encoding=encoding)
+from tibki.sim.writers import write_kitti_sequence, write_pcd  # noqa: F401 (re-exported for the tests)
 
 
 def room_scans(count=3, seed=0):
@@ -30,23 +20,6 @@ def write_pcd_folder(folder, scans):
     folder.mkdir(parents=True, exist_ok=True)
     for i, (points, origin) in enumerate(scans, 1):
         write_pcd(folder / f"scan_{i}.pcd", points, (*origin, 1, 0, 0, 0))
-    return folder
-
-
-def write_kitti_sequence(folder, scans_sensor, lidar_poses, tr, labels=None):
-    """velodyne/*.bin, calib.txt (Tr) and poses.txt (camera poses) of a KITTI-style sequence."""
-    folder = Path(folder)
-    (folder / "velodyne").mkdir(parents=True, exist_ok=True)
-    for i, points in enumerate(scans_sensor):
-        data = np.column_stack([points, np.ones(len(points))]).astype(np.float32)
-        data.tofile(folder / "velodyne" / f"{i:06d}.bin")
-        if labels is not None:
-            (folder / "labels").mkdir(exist_ok=True)
-            (labels[i].astype(np.uint32) | (7 << 16)).tofile(folder / "labels" / f"{i:06d}.label")  # instance bits
-    camera = tr @ lidar_poses @ np.linalg.inv(tr)
-    np.savetxt(folder / "poses.txt", camera[:, :3, :4].reshape(len(camera), 12))
-    (folder / "calib.txt").write_text("P0: " + " ".join(["0"] * 12) + "\nTr: " +
-                                      " ".join(f"{v:.12g}" for v in tr[:3, :4].reshape(-1)) + "\n")
     return folder
 
 

@@ -207,3 +207,13 @@ def test_ros1_bag_with_tf_poses_and_sensor_frame_clouds(tmp_path, rng):
     assert bag.pose_topic == "/tf" and not bag[1].world_frame
     np.testing.assert_allclose(bag[1].pose, poses[1], atol=1e-9)
     np.testing.assert_array_equal(bag[1].points, clouds[1])
+
+
+def test_pcd_cut_at_a_whole_point_is_still_an_error(tmp_path):
+    points = np.random.default_rng(0).uniform(-5, 5, (100, 3)).astype(np.float32)
+    write_pcd(tmp_path / "scan.pcd", points, (0, 0, 0, 1, 0, 0, 0))
+    data = (tmp_path / "scan.pcd").read_bytes()
+    header = data.index(b"DATA binary\n") + len(b"DATA binary\n")
+    (tmp_path / "scan.pcd").write_bytes(data[:header + 12 * 40])  # 40 whole points of 100
+    with pytest.raises(ScanError, match="holds 40 points where its header says 100"):
+        PcdFolder.read(tmp_path / "scan.pcd")

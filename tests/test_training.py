@@ -123,3 +123,17 @@ def test_free_margin_stops_short_of_the_hit(make_map):
     free = np.sort(train.points[train.labels == 0][:, 0])
     # beam shortened to 2.4: samples at 0.5 … 2.0, one at 2.4 − 0.5 = 1.9, and the origin
     np.testing.assert_allclose(free, [0.0, 0.5, 1.0, 1.5, 1.9, 2.0], atol=1e-6)
+
+
+def test_free_span_keeps_only_samples_near_the_hit(make_map):
+    m = make_map(MapConfig(ds_resolution=-1, free_resolution=0.5, free_span=1.2))
+    train = m.training_from_scan([[3.0, 0.0, 0.0], [0.0, 1.0, 0.0]], origin=[0.0, 0.0, 0.0])
+    free = train.points[train.labels == 0]
+    # beam 1 (3 m): lattice samples within 1.2 m of its end, 2.0 and 2.5, plus 3 − 0.5 = 2.5; no origin
+    along_x = np.sort(free[free[:, 1] == 0][:, 0])
+    np.testing.assert_allclose(along_x[along_x > 0], [2.0, 2.5, 2.5], atol=1e-6)
+    # beam 2 (1 m ≤ span): the whole beam, origin included: 0, 0.5, and 1 − 0.5
+    along_y = np.sort(free[free[:, 0] == 0][:, 1])
+    np.testing.assert_allclose(along_y, [0.0, 0.5, 0.5], atol=1e-6)
+    with pytest.raises(Exception, match="free_span"):
+        MapConfig(free_span=0.0)

@@ -226,6 +226,50 @@ def export_command(map_file: Path = typer.Argument(...),
     typer.echo(f"wrote {output}")
 
 
+@app.command()
+def demo(outdir: Path = typer.Option(Path("results/demo"), "-o", "--outdir"),
+         size: str = typer.Option("full", help="full (about a minute on 2 cores) or tiny"),
+         world: str = typer.Option("default", help="yard (default), warehouse or forest"),
+         seed: int = typer.Option(0), octomap: bool = typer.Option(True, help="run the OctoMap baseline"),
+         threads: int = typer.Option(0, help="CPU threads (0: all)"), arch: str = typer.Option("cpu")) -> None:
+    """Simulate a drive through a procedural world, fuse it with tibki and its baselines, and score the maps."""
+    import tibki
+    from tibki.demo import SIZES, run_demo
+
+    if size not in SIZES:
+        _fail(f"--size must be one of {sorted(SIZES)}, got {size!r}")
+    _start_taichi(arch, threads)
+    try:
+        run_demo(outdir, size=size, world_name=world, seed=seed, octomap=octomap, echo=typer.echo)
+    except tibki.TibkiError as exc:
+        _fail(str(exc))
+
+
+@app.command("eval")
+def eval_command(maps: list[Path] = typer.Argument(..., help="tibki map .npz files, scored on the union of their voxels"),
+                 truth: str = typer.Option(..., help="world.json, sim:NAME[:SEED], an OctoMap .bt, or labelled "
+                                                     "points (.npy / .txt / .pcd: x y z class)"),
+                 output: Optional[Path] = typer.Option(None, "-o", "--output", help="write the metrics as JSON"),
+                 arch: str = typer.Option("cpu"), threads: int = typer.Option(0)) -> None:
+    """Score maps against ground truth: ROC/AUC, precision/recall, coverage and IoU (or the SemanticKITTI
+    point protocol for labelled points)."""
+    import tibki
+    from tibki.evaluation.files import evaluate_files
+    from tibki.evaluation.report import format_results
+
+    _start_taichi(arch, threads)
+    try:
+        results = evaluate_files(maps, truth)
+    except (tibki.TibkiError, ValueError) as exc:
+        _fail(str(exc))
+    typer.echo(format_results(results))
+    if output is not None:
+        from tibki.pipeline import write_json
+
+        write_json(output, results)
+        typer.echo(f"wrote {output}")
+
+
 def main() -> None:
     """Entry point of the `tibki` command."""
     app()

@@ -29,6 +29,7 @@ class MapConfig:
         ell: ℓ, the kernel's length scale in metres; training points reach voxels within ℓ.
         free_resolution: spacing of free-space samples along each beam (metres).
         free_margin: free samples stop this far short of a hit (0 = the original recipe).
+        free_span: free samples only within this many metres before a beam's end (−1 = the whole beam).
         ds_resolution: voxel size for down-sampling hits and free samples; ≤ 0 turns it off.
         max_range: hits farther than this from the sensor are dropped; −1 = unlimited.
         max_range_free: keep the beams of dropped far hits as free space up to max_range (OctoMap).
@@ -50,6 +51,7 @@ class MapConfig:
     ell: float = 0.2
     free_resolution: float = 0.5
     free_margin: float = 0.0
+    free_span: float = -1.0
     ds_resolution: float = 0.1
     max_range: float = -1.0
     max_range_free: bool = False
@@ -86,6 +88,8 @@ class MapConfig:
                               f"({self.occupied_thresh}) are in the wrong order: free_thresh must not exceed it")
         if self.var_thresh <= 0:
             raise ConfigError(f"config field 'var_thresh' must be > 0, got {self.var_thresh}")
+        if _finite(self, "free_span") <= 0 and self.free_span != -1:
+            raise ConfigError(f"config field 'free_span' must be > 0 or -1 (the whole beam), got {self.free_span}")
         if self.max_range <= 0 and self.max_range != -1:
             raise ConfigError(f"config field 'max_range' must be > 0 or -1 (unlimited), got {self.max_range}")
         for name in ("prior_A", "prior_B"):
@@ -119,10 +123,13 @@ class MapConfig:
     # --- derived values ---------------------------------------------------------
     @property
     def class_priors(self) -> list:
-        """Dirichlet prior of each class: `priors`, else prior_B for free and prior_A for the rest."""
+        """Dirichlet prior of each class: `priors`, else prior_B for free and prior_A shared evenly by
+        the K − 1 occupied classes, so that a semantic map's occupancy marginal Beta(Σα_k≥1, α_0) is
+        the occupancy map of the same scans (an equal prior_A per class would tilt empty voxels
+        towards occupied: p = (K−1)/K at zero mass)."""
         if self.priors is not None:
             return [float(p) for p in self.priors]
-        return [float(self.prior_B)] + [float(self.prior_A)] * (self.num_class - 1)
+        return [float(self.prior_B)] + [float(self.prior_A) / (self.num_class - 1)] * (self.num_class - 1)
 
     @property
     def extent_m(self) -> tuple:

@@ -142,10 +142,11 @@ class TrainingBuilder:
     def free_samples(self, beam_ends: np.ndarray, origin: np.ndarray, hit_beams: int) -> np.ndarray:
         """Free-space samples of the beams origin → beam_ends, down-sampled when ds_resolution > 0.
 
-        The first hit_beams beams end at hits and stop config.free_margin short of them.
+        The first hit_beams beams end at hits and stop config.free_margin short of them; with
+        config.free_span > 0 only the samples within free_span of a beam's end are kept.
         """
         fr = np.float32(self.config.free_resolution)
-        beam_args = (fr, np.float32(self.config.free_margin), np.int32(hit_beams))
+        beam_args = (fr, np.float32(self.config.free_margin), np.float32(self.config.free_span), np.int32(hit_beams))
         no_offsets = np.zeros(1, np.int32)
         no_points = np.zeros((1, self.dim), np.float32)
         if self.ds > 0:

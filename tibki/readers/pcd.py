@@ -54,6 +54,9 @@ class PcdFolder(ScanReader):
             data = cloud.numpy()
         except Exception as exc:  # pypcd4 raises many types for corrupt files
             raise ScanError(f"cannot read PCD file '{path}': {exc}") from None
+        if len(data) != cloud.metadata.points:  # pypcd4 reads a cut file whose rest is whole points
+            raise ScanError(f"PCD file '{path}' holds {len(data)} points where its header says "
+                            f"{cloud.metadata.points}: the file is truncated")
         missing = [f for f in "xyz" if f not in fields]
         if missing:
             raise ScanError(f"PCD file '{path}' lacks field(s) {missing}; it has {fields}")

@@ -15,6 +15,19 @@ def quaternion_matrix(qw, qx, qy, qz) -> np.ndarray:
                      [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)]])
 
 
+def matrix_quaternion(rotation) -> tuple:
+    """(qw, qx, qy, qz) of a 3×3 rotation, qw ≥ 0 (inverse of quaternion_matrix)."""
+    m = np.asarray(rotation, np.float64)
+    # the eigenvector of the largest eigenvalue of Bar-Itzhack's symmetric matrix: stable for every rotation
+    k = np.array([[m[0, 0] - m[1, 1] - m[2, 2], m[1, 0] + m[0, 1], m[2, 0] + m[0, 2], m[2, 1] - m[1, 2]],
+                  [m[1, 0] + m[0, 1], m[1, 1] - m[0, 0] - m[2, 2], m[2, 1] + m[1, 2], m[0, 2] - m[2, 0]],
+                  [m[2, 0] + m[0, 2], m[2, 1] + m[1, 2], m[2, 2] - m[0, 0] - m[1, 1], m[1, 0] - m[0, 1]],
+                  [m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1], m[0, 0] + m[1, 1] + m[2, 2]]]) / 3
+    qx, qy, qz, qw = np.linalg.eigh(k)[1][:, -1]
+    sign = 1.0 if qw >= 0 else -1.0
+    return sign * qw, sign * qx, sign * qy, sign * qz
+
+
 def _rows(path: Path, width: tuple) -> np.ndarray:
     try:
         rows = np.loadtxt(path, ndmin=2, comments="#")

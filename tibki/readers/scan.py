@@ -30,9 +30,11 @@ class Scan:
         return self.pose[:dim, dim].copy()
 
     def insert_into(self, bki_map, **kwargs):
-        """Fuse this scan into a map; returns its ScanStats."""
+        """Fuse this scan into a map; returns its ScanStats. An occupancy map (num_class 2) takes
+        every hit as occupied, whatever classes the scan's labels name."""
         frame = {"origin": self.origin} if self.world_frame else {"pose": self.pose}
-        return bki_map.insert_scan(self.points, labels=self.labels, free_beams=self.free_beams, **frame, **kwargs)
+        labels = self.labels if bki_map.num_class > 2 else None
+        return bki_map.insert_scan(self.points, labels=labels, free_beams=self.free_beams, **frame, **kwargs)
 
 
 class ScanReader:

@@ -1,0 +1,36 @@
+"""Text tables of evaluation results."""
+
+COLUMNS = (("auc", "AUC", "{:.3f}"), ("occupied_precision", "occ P", "{:.3f}"), ("occupied_recall", "occ R", "{:.3f}"),
+           ("free_precision", "free P", "{:.3f}"), ("free_recall", "free R", "{:.3f}"),
+           ("coverage", "cover", "{:.3f}"), ("miou", "mIoU", "{:.3f}"), ("occupied_voxels", "occupied", "{:,}"),
+           ("seconds_fuse", "fuse s", "{:.2f}"))
+
+
+def metrics_table(results: dict, points: int = 0) -> str:
+    """The comparison as a fixed-width text table (one row per map)."""
+    rows = [f"{'map':<18}" + "".join(f"{title:>10}" for _, title, _ in COLUMNS) + (f"{'M pts/s':>9}" if points else "")]
+    for name, metrics in results.items():
+        if name == "voxels":
+            continue
+        cells = [fmt.format(metrics[key]) if key in metrics else "–" for key, _, fmt in COLUMNS]
+        rate = f"{points / max(metrics['seconds_fuse'], 1e-9) / 1e6:>9.2f}" if points else ""
+        rows.append(f"{name:<18}" + "".join(f"{c:>10}" for c in cells) + rate)
+    voxels = results["voxels"]
+    rows.append(f"scored on {voxels['scored']:,} voxels ({voxels['occupied']:,} occupied, {voxels['free']:,} free "
+                f"by truth) of the {voxels['union']:,} that any map observed; voxels a map lacks score p = 0.5")
+    return "\n".join(rows)
+
+
+def points_table(results: dict) -> str:
+    """SemanticKITTI point-protocol results: mIoU and per-class IoU of each map."""
+    rows = [f"SemanticKITTI protocol on {results['points']:,} labelled points (class 0 ignored)"]
+    for name, metrics in results.items():
+        if isinstance(metrics, dict):
+            classes = " ".join(f"{c}:{v:.3f}" for c, v in enumerate(metrics["iou"]) if v == v)
+            rows.append(f"{name:<18} mIoU {metrics['miou']:.3f}   {classes}")
+    return "\n".join(rows)
+
+
+def format_results(results: dict) -> str:
+    """Either table, by the kind of results."""
+    return points_table(results) if results.get("protocol") == "semantickitti" else metrics_table(results)

@@ -1,0 +1,74 @@
+"""Write simulated (or any) scans as datasets the readers take: a PCD folder or a KITTI sequence."""
+from pathlib import Path
+
+import numpy as np
+
+from ..mapfile import atomic_write
+from ..readers.poses import matrix_quaternion
+
+
+def write_pcd(path, points, viewpoint, labels=None, encoding=None) -> None:
+    """One PCD file with x y z (and a uint32 label field) and a VIEWPOINT (tx ty tz qw qx qy qz)."""
+    from pypcd4 import Encoding, PointCloud
+
+    points = np.asarray(points, np.float32)
+    if labels is None:
+        cloud = PointCloud.from_xyz_points(points)
+    else:
+        fields, types = ("x", "y", "z", "label"), (np.float32, np.float32, np.float32, np.uint32)
+        cloud = PointCloud.from_points([*points.T, np.asarray(labels, np.uint32)], fields, types)
+    cloud.metadata.viewpoint = tuple(float(v) for v in viewpoint)
+    atomic_write(path, lambda handle: cloud.save(handle, encoding=encoding or Encoding.BINARY))
+
+
+def viewpoint_of(pose) -> tuple:
+    """PCD VIEWPOINT (tx ty tz qw qx qy qz) of a 4×4 pose."""
+    return (*np.asarray(pose, np.float64)[:3, 3], *matrix_quaternion(np.asarray(pose)[:3, :3]))
+
+
+def write_pcd_folder(scans, folder) -> Path:
+    """scan_1.pcd, scan_2.pcd … in the original BGKOctoMap layout: world-frame points, the pose
+    as VIEWPOINT, labels (when the scans have them) as a `label` field."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, scan in enumerate(scans, 1):
+        points = scan.points if scan.world_frame else _to_world(scan.points, scan.pose)
+        write_pcd(folder / f"scan_{i}.pcd", points, viewpoint_of(scan.pose), scan.labels)
+    return folder
+
+
+def write_kitti_sequence(folder, scans_sensor, lidar_poses, tr=None, labels=None) -> Path:
+    """velodyne/NNNNNN.bin, calib.txt (Tr) and poses.txt (camera-0 poses) of a KITTI sequence,
+    plus labels/NNNNNN.label when labels are given."""
+    folder = Path(folder)
+    tr = np.eye(4) if tr is None else np.asarray(tr, np.float64)
+    (folder / "velodyne").mkdir(parents=True, exist_ok=True)
+    for i, points in enumerate(scans_sensor):
+        data = np.column_stack([points, np.ones(len(points))]).astype(np.float32)
+        atomic_write(folder / "velodyne" / f"{i:06d}.bin", lambda handle: handle.write(data.tobytes()))
+        if labels is not None:
+            (folder / "labels").mkdir(exist_ok=True)
+            raw = (np.asarray(labels[i]).astype(np.uint32) | np.uint32(7 << 16)).tobytes()  # instance id in the upper bits
+            atomic_write(folder / "labels" / f"{i:06d}.label", lambda handle: handle.write(raw))
+    camera = tr @ np.asarray(lidar_poses) @ np.linalg.inv(tr)
+    poses_text = "\n".join(" ".join(f"{v:.12g}" for v in row) for row in camera[:, :3, :4].reshape(len(camera), 12))
+    atomic_write(folder / "poses.txt", lambda handle: handle.write((poses_text + "\n").encode()))
+    calib = "P0: " + " ".join(["0"] * 12) + "\nTr: " + " ".join(f"{v:.12g}" for v in tr[:3, :4].reshape(-1)) + "\n"
+    atomic_write(folder / "calib.txt", lambda handle: handle.write(calib.encode()))
+    return folder
+
+
+def write_kitti(scans, folder) -> Path:
+    """Scan records as a KITTI sequence (sensor-frame points, identity Tr)."""
+    sensor = [_to_sensor(s.points, s.pose) if s.world_frame else s.points for s in scans]
+    labels = [s.labels for s in scans] if all(s.labels is not None for s in scans) else None
+    return write_kitti_sequence(folder, sensor, np.stack([s.pose for s in scans]), labels=labels)
+
+
+def _to_sensor(points, pose) -> np.ndarray:
+    inverse = np.linalg.inv(pose)
+    return np.asarray(points, np.float64) @ inverse[:3, :3].T + inverse[:3, 3]
+
+
+def _to_world(points, pose) -> np.ndarray:
+    return np.asarray(points, np.float64) @ np.asarray(pose)[:3, :3].T + np.asarray(pose)[:3, 3]
