@@ -5,6 +5,7 @@ output range with one atomic, and writes them. Row order varies between runs.
 """
 import taichi as ti
 
+from .lookup import voxel_index
 from .posterior import FloatTable, IntTable, Priors, channel_index, write_posterior
 from .scatter import Keys
 
@@ -97,12 +98,8 @@ def query_voxels(counts: ti.template(), points: ti.types.ndarray(dtype=ti.f32, n
     """Posterior of the voxel holding each point; points outside [bounds_lo, bounds_hi) read as unobserved."""
     dim = ti.static(len(counts.shape) - 1)
     for m in range(points.shape[0]):
-        I = ti.Vector([0] * dim)
-        inside = True
-        for a in ti.static(range(dim)):
-            I[a] = ti.cast(ti.floor(ti.cast(points[m, a], ti.f64) * inv_res), ti.i32) - key_lo[a]
-            if I[a] < bounds_lo[a] or I[a] >= bounds_hi[a]:
-                inside = False
+        I, inside = voxel_index(ti.Vector([points[m, a] for a in ti.static(range(dim))]), inv_res, key_lo,
+                                bounds_lo, bounds_hi)
         weight = 1.0
         if not inside:
             for a in ti.static(range(dim)):

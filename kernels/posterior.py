@@ -48,11 +48,24 @@ def channel_index(I, c):
 
 
 @ti.func
-def write_posterior(m, counts: ti.template(), I, weight, priors: ti.template(), free_thresh, occupied_thresh,
-                    var_thresh, table_f: ti.template(), table_i: ti.template()):
-    """Fill row m of the posterior tables for the voxel at field index I, its counts times weight.
+def prior_of(priors: ti.template(), c):
+    """Prior of class c from an ndarray or field, or from a Python tuple of constants (compiled in)."""
+    value = ti.cast(0.0, ti.f32)
+    if ti.static(isinstance(priors, tuple)):
+        for j in ti.static(range(len(priors))):
+            if c == j:
+                value = priors[j]
+    else:
+        value = priors[c]
+    return value
 
-    weight 0 gives the prior alone (a point outside the grid); returns the raw mass.
+
+@ti.func
+def voxel_posterior(counts: ti.template(), I, weight, priors: ti.template()):
+    """(prob, var, label, label alpha, total alpha, raw mass) of the voxel at field index I.
+
+    priors: anything indexable by class (an ndarray, a field, or a Python tuple of constants);
+    weight 0 gives the prior alone (a point outside the grid).
     """
     num_class = counts.shape[ti.static(len(counts.shape) - 1)]
     total = ti.cast(0.0, ti.f32)
@@ -61,15 +74,25 @@ def write_posterior(m, counts: ti.template(), I, weight, priors: ti.template(), 
     best_alpha = ti.cast(-1.0, ti.f32)
     for c in range(num_class):
         raw = weight * counts[channel_index(I, c)]
-        a = raw + priors[c]
+        a = raw + prior_of(priors, c)
         mass += raw
         total += a
         if a > best_alpha:
             best_alpha = a
             best = c
-    alpha_free = weight * counts[channel_index(I, 0)] + priors[0]
+    alpha_free = weight * counts[channel_index(I, 0)] + prior_of(priors, 0)
     prob = 1.0 - alpha_free / total
-    var = beta_variance(alpha_free, total)
+    return prob, beta_variance(alpha_free, total), best, best_alpha, total, mass
+
+
+@ti.func
+def write_posterior(m, counts: ti.template(), I, weight, priors: ti.template(), free_thresh, occupied_thresh,
+                    var_thresh, table_f: ti.template(), table_i: ti.template()):
+    """Fill row m of the posterior tables for the voxel at field index I, its counts times weight.
+
+    weight 0 gives the prior alone (a point outside the grid); returns the raw mass.
+    """
+    prob, var, best, best_alpha, total, mass = voxel_posterior(counts, I, weight, priors)
     table_f[m, PROB] = prob
     table_f[m, VAR] = var
     table_f[m, LABEL_PROB] = best_alpha / total

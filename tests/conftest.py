@@ -3,7 +3,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import taichi as ti
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 DATA = SHARED / "data"

@@ -24,3 +24,19 @@ def test_bench_suite_tiny(tmp_path):
 def test_bench_layout_tiny():
     rows = load("bench_layout").main(["--tiny"])
     assert [r["leaf"] for r in rows] == [4, 8] and all(r["training_points_per_s"] > 0 for r in rows)
+
+
+def test_study_defaults_tiny(tmp_path):
+    report = load("study_defaults").main(["--tiny", "-o", str(tmp_path)])
+    assert (tmp_path / "defaults_study_tiny.md").is_file()
+    assert set(report["mean"]) == {"original", "ell=0.3", "ell=0.5"}
+    assert all(0.5 <= v["auc"] <= 1 for v in report["mean"].values())
+
+
+def test_bench_dask_tiny(tmp_path):
+    import pytest
+
+    pytest.importorskip("distributed")
+    result = load("bench_dask").main(["--tiny", "--json", str(tmp_path / "d.json")])
+    assert [c["workers"] for c in result["clusters"]] == [1, 2]
+    assert result["clusters"][0]["voxels"] == result["clusters"][1]["voxels"] == result["merge"]["voxels_out"]

@@ -4,7 +4,7 @@ import pytest
 
 from tibki.evaluation import (NO_TRUTH, Scored, class_iou, compare_maps, coverage, roc_auc, roc_curve,
                               state_precision_recall, world_truth)
-from tibki.evaluation.compare import pack_keys, unpack_keys
+from tibki.keys import pack_keys, unpack_keys
 from tibki.evaluation.metrics import FREE, OCCUPIED, UNKNOWN
 from tibki.sim import Primitive, World
 from tibki.sim.world import BOX, WALL
@@ -110,7 +110,8 @@ def test_compare_maps_scores_the_union_with_missing_voxels_at_one_half():
     a = Scored(keys[[0, 2]], np.array([0.9, 0.2]), np.array([OCCUPIED, FREE], np.int8), np.array([1, 0]))
     b = Scored(keys[[1, 3]], np.array([0.6, 0.7]), np.array([UNKNOWN, OCCUPIED], np.int8), np.array([1, 1]))
     results = compare_maps({"a": a, "b": b}, truth_of)
-    assert results["voxels"] == {"union": 4, "scored": 3, "occupied": 1, "free": 2}
+    assert results["voxels"] == {"union": 4, "scored": 3, "occupied": 1, "free": 2, "common": 0}
+    assert np.isnan(results["a"]["auc_common"])
     # a: occupied 0.9 vs free 0.5, 0.5 → AUC 1; b: occupied 0.5 vs free 0.6, 0.7 → AUC 0
     assert results["a"]["auc"] == 1.0 and results["b"]["auc"] == 0.0
     assert results["a"]["coverage"] == pytest.approx(1 / 3) and results["b"]["coverage"] == pytest.approx(1 / 3)
@@ -118,9 +119,10 @@ def test_compare_maps_scores_the_union_with_missing_voxels_at_one_half():
 
 
 def test_key_packing_round_trips(rng):
-    keys = rng.integers(-(1 << 20), 1 << 20, (1000, 3))
-    np.testing.assert_array_equal(unpack_keys(pack_keys(keys)), keys)
-    order = np.lexsort(keys.T[::-1])
-    assert np.all(np.diff(pack_keys(keys[order])) > 0)
+    for dim, bits in ((3, 21), (2, 31)):
+        keys = rng.integers(-(1 << (bits - 1)), 1 << (bits - 1), (1000, dim))
+        np.testing.assert_array_equal(unpack_keys(pack_keys(keys), dim), keys)
+        order = np.lexsort(keys.T[::-1])
+        assert np.all(np.diff(pack_keys(keys[order])) > 0)
     with pytest.raises(ValueError, match="beyond"):
         pack_keys(np.array([[1 << 21, 0, 0]]))

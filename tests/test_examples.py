@@ -1,6 +1,5 @@
 """The examples run end to end (small sizes) and their maps make sense."""
 
-import pytest
 
 from conftest import load_script, require_data
 
@@ -25,3 +24,18 @@ def test_intel_mapping_lecture(tmp_path, capsys):
     names = {p.name for p in tmp_path.iterdir()}
     assert names == {"csm_0.135.png", "bki_0.135.png", "bki_0.27.png", "bki_0.5.png"}
     assert "occupied" in capsys.readouterr().out
+
+
+def test_station_keeping_settles(capsys):
+    table = load("station_keeping").main(["--counts", "1,4,8", "--beams", "12", "--azimuths", "256"])
+    occupied = {n: table["tibki"][n][0] for n in (1, 4, 8)}
+    auc = {n: table["tibki"][n][1] for n in (1, 4, 8)}
+    assert abs(occupied[8] - occupied[4]) < 0.15 * occupied[8]   # repeated views do not keep growing the map
+    assert auc[8] >= auc[4] - 0.01 and auc[8] > table["counting"][8][1]
+    assert "tibki AUC" in capsys.readouterr().out
+
+
+def test_taichi_robot_reads_the_map_from_its_own_kernels():
+    row = load("taichi_robot").main(["--steps", "3", "--particles", "3000", "--azimuths", "256"])
+    assert row["stopped"] > 0 and row["moved"] > 0          # particles met occupied voxels, others flew on
+    assert row["beams_hit"] > 50 and row["median_error_m"] < 0.3   # the virtual LiDAR sees the walls the map holds

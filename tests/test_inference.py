@@ -2,7 +2,6 @@
 import numpy as np
 import pytest
 
-from conftest import assert_counts_close
 from tibki import FREE, OCCUPIED, UNKNOWN, MapConfig
 from tibki.oracle import oracle_continuous, oracle_counts, oracle_posterior
 

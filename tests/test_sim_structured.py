@@ -3,7 +3,6 @@ import csv
 import gzip
 
 import numpy as np
-import pytest
 
 from conftest import require_data, require_reference
 from tibki import FREE, OCCUPIED, UNKNOWN, preset

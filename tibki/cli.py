@@ -1,5 +1,4 @@
 """The tibki command line: fuse a dataset into a map, inspect, configure and export maps."""
-import json
 import time
 from datetime import datetime
 from enum import Enum
@@ -82,6 +81,14 @@ def fuse(
     resume: bool = typer.Option(False, help="continue from the checkpoint in OUTDIR"),
     on_error: OnError = typer.Option(OnError.raise_, help="raise, or skip a scan that cannot be read"),
     progress: bool = typer.Option(True, help="show a progress bar"),
+    workers: int = typer.Option(0, help="fuse on a local Dask cluster of N worker processes (needs tibki[dask])",
+                                rich_help_panel="Dask"),
+    scheduler: Optional[str] = typer.Option(None, help="fuse on an existing Dask cluster, e.g. tcp://host:8786",
+                                            rich_help_panel="Dask"),
+    chunk_size: int = typer.Option(25, help="scans per Dask task", rich_help_panel="Dask"),
+    tile_size: Optional[float] = typer.Option(None, help="write a tiled map of TILE_SIZE-metre tiles "
+                                                         "(manifest.json + tiles/) instead of one map.npz",
+                                              rich_help_panel="Dask"),
 ) -> None:
     """Fuse every scan of DATASET into one map: OUTDIR gets map.npz, config.yaml and summary.json."""
     started = time.perf_counter()
@@ -114,6 +121,20 @@ def fuse(
     indices = _scan_indices(len(reader), scans, stride)
     outdir = outdir or Path("results") / f"{Path(dataset).stem}-{datetime.now():%Y%m%d-%H%M%S}"
     outdir.mkdir(parents=True, exist_ok=True)
+    if workers or scheduler or tile_size:
+        if resume or checkpoint_every:
+            _fail("--checkpoint-every / --resume are for single-process runs; a Dask run recomputes lost chunks itself")
+        if arch != "cpu":
+            _fail("Dask runs use the CPU backend on every worker (--arch cpu)")
+        if tile_size is not None and tile_size <= 2 * cfg.ell:
+            _fail(f"--tile-size must exceed 2·ell = {2 * cfg.ell} m, got {tile_size}")
+        if chunk_size < 1:
+            _fail(f"--chunk-size must be ≥ 1, got {chunk_size}")
+        from tibki.cli_dask import fuse_with_dask
+
+        fuse_with_dask(dataset, fmt, dict(label_map=label_map, labels=labels, poses=poses), indices, cfg, outdir,
+                       exports, workers, scheduler, chunk_size, tile_size, on_error.value, threads, progress, started)
+        return
     _start_taichi(arch, threads)
     pipeline.warm_up(cfg)
 
@@ -167,13 +188,25 @@ def fuse(
 
 
 @app.command()
-def info(map_file: Path = typer.Argument(..., help="a tibki map .npz")) -> None:
+def info(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tiled map's manifest.json / folder")) -> None:
     """Print a map file's configuration and voxel counts."""
     import numpy as np
 
     from tibki import MapFileError
+    from tibki.distributed.tiled import TiledMap, is_tiled
     from tibki.mapfile import read_map_file
 
+    if is_tiled(map_file):
+        try:
+            tiled = TiledMap(map_file)
+        except MapFileError as exc:
+            _fail(str(exc))
+        values = tiled.info()
+        typer.echo(f"{map_file}: tiled map, {values['tiles']} tiles of {values['tile_size_m']} m, "
+                   f"{values['voxels']} observed voxels, {values['scans']} scans; bounds {values['bounds_m'][0]} … "
+                   f"{values['bounds_m'][1]} m")
+        typer.echo(tiled.config.to_yaml().rstrip())
+        return
     try:
         arrays = read_map_file(map_file)
     except MapFileError as exc:
@@ -214,7 +247,7 @@ def export_command(map_file: Path = typer.Argument(...),
 
     _start_taichi(arch, threads)
     try:
-        bki_map = tibki.BKIMap.load(map_file)
+        bki_map = _open_map(map_file)
     except tibki.TibkiError as exc:
         _fail(str(exc))
     try:
@@ -224,6 +257,49 @@ def export_command(map_file: Path = typer.Argument(...),
     finally:
         bki_map.destroy()
     typer.echo(f"wrote {output}")
+
+
+def _open_map(path: Path):
+    """A BKIMap from a map file, or a TiledMap from a manifest (both have extract, query, destroy)."""
+    import tibki
+    from tibki.distributed.tiled import TiledMap, is_tiled
+
+    return TiledMap(path) if is_tiled(path) else tibki.BKIMap.load(path)
+
+
+@app.command()
+def query(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tiled map's manifest.json / folder"),
+          points: Path = typer.Option(..., help="points to query: .npy or text (x y [z] per row)"),
+          output: Optional[Path] = typer.Option(None, "-o", "--output", help="CSV of the answers (default: print)"),
+          arch: str = typer.Option("cpu"), threads: int = typer.Option(0)) -> None:
+    """The posterior of the voxel at each point: x,y,z,prob,var,state,class,observed."""
+    import numpy as np
+
+    import tibki
+    from tibki.exports import query_csv
+
+    _start_taichi(arch, threads)
+    try:
+        xyz = np.load(points) if points.suffix == ".npy" else np.loadtxt(points, ndmin=2, delimiter=None)
+    except (OSError, ValueError) as exc:
+        _fail(f"cannot read points file '{points}': {exc}")
+    try:
+        bki_map = _open_map(map_file)
+    except tibki.TibkiError as exc:
+        _fail(str(exc))
+    try:
+        if xyz.ndim != 2 or xyz.shape[1] < bki_map.dim or not np.all(np.isfinite(xyz[:, :bki_map.dim])):
+            _fail(f"points file '{points}' needs {bki_map.dim} finite coordinates per row, got shape {xyz.shape}")
+        text = query_csv(xyz[:, :bki_map.dim], bki_map.query(xyz[:, :bki_map.dim]))
+    finally:
+        bki_map.destroy()
+    if output is None:
+        typer.echo(text.rstrip())
+    else:
+        from tibki.mapfile import atomic_write
+
+        atomic_write(output, lambda handle: handle.write(text.encode()))
+        typer.echo(f"wrote {output}")
 
 
 @app.command()

@@ -5,7 +5,7 @@ raises ConfigError naming the field.
 """
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -178,6 +178,15 @@ class MapConfig:
         except yaml.YAMLError as exc:
             raise ConfigError(f"config file '{path}' is not valid YAML: {exc}") from None
         return cls.from_dict(values, source=f"config file '{path}'")
+
+    @classmethod
+    def from_yaml_text(cls, text: str, source: str = "config") -> "MapConfig":
+        """Parse YAML text written by to_yaml (as map files and manifests hold it)."""
+        try:
+            values = yaml.safe_load(text) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{source} is not valid YAML: {exc}") from None
+        return cls.from_dict(values, source=source)
 
     def save_yaml(self, path) -> None:
         """Write every field to a YAML file."""

@@ -36,13 +36,23 @@ def export_map(bki_map, fmt: str, path, color_by: str = "height") -> Path:
 def to_csv(bki_map, path) -> None:
     """CSV of observed voxel centres: x,y,z,prob,var,state,class (z = 0 for 2-D maps)."""
     table = bki_map.extract().sorted()
-    centers = _xyz(table.centers)
-    states = np.array(STATE_NAMES)[table.state]
-    lines = ["x,y,z,prob,var,state,class"]
-    lines += [f"{x:.4f},{y:.4f},{z:.4f},{p:.6g},{v:.6g},{s},{c}" for (x, y, z), p, v, s, c in
-              zip(centers, table.prob, table.var, states, table.label)]
-    text = ("\n".join(lines) + "\n").encode()
+    text = _csv_text(table.centers, table.posterior, observed=False).encode()
     atomic_write(path, lambda handle: handle.write(text))
+
+
+def query_csv(points, posterior) -> str:
+    """CSV text of query answers: x,y,z,prob,var,state,class,observed (z = 0 for 2-D points)."""
+    return _csv_text(points, posterior, observed=True)
+
+
+def _csv_text(points, post, observed: bool) -> str:
+    xyz = _xyz(np.asarray(points, np.float64))
+    states = np.array(STATE_NAMES)[post.state]
+    lines = ["x,y,z,prob,var,state,class" + (",observed" if observed else "")]
+    extra = post.observed.astype(int) if observed else [None] * len(xyz)
+    lines += [f"{x:.4f},{y:.4f},{z:.4f},{p:.6g},{v:.6g},{s},{c}" + ("" if o is None else f",{o}")
+              for (x, y, z), p, v, s, c, o in zip(xyz, post.prob, post.var, states, post.label, extra)]
+    return "\n".join(lines) + "\n"
 
 
 def _xyz(centers: np.ndarray) -> np.ndarray:

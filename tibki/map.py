@@ -104,6 +104,13 @@ class BKIMap:
         """Field index of voxel key k is k − field_key_lo (for host kernels that read `counts`)."""
         return self._field_key_lo.copy()
 
+    def view(self):
+        """A MapView: @ti.func lookups and ray casts of this map for the host's own Taichi kernels."""
+        from .view import MapView
+
+        self._require_alive()
+        return MapView(self)
+
     def _require_alive(self):
         if self._grid is None:
             raise RuntimeError("this map has been destroyed")

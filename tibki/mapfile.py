@@ -40,11 +40,17 @@ def atomic_write(path, write) -> None:
 def save_map(bki_map, path) -> None:
     """Write keys, raw counts, config and kept training points of a map to `path` (.npz)."""
     table = bki_map.extract().sorted()
-    training_points, training_labels = bki_map.training_points()
+    save_counts(path, bki_map.config, table.keys, table.counts, bki_map.scans_inserted, *bki_map.training_points())
+
+
+def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_points=None, training_labels=None) -> None:
+    """Write a map file from its parts: config, voxel keys (M, dim), raw counts (M, K), atomically."""
+    dim = config.dim
     arrays = dict(format=np.array(FORMAT_NAME), version=np.array(FORMAT_VERSION),
-                  config=np.array(bki_map.config.to_yaml()), keys=table.keys, counts=table.counts,
-                  scans_inserted=np.array(bki_map.scans_inserted),
-                  training_points=training_points, training_labels=training_labels)
+                  config=np.array(config.to_yaml()), keys=np.asarray(keys, np.int32),
+                  counts=np.asarray(counts, np.float32), scans_inserted=np.array(scans_inserted),
+                  training_points=np.zeros((0, dim), np.float32) if training_points is None else training_points,
+                  training_labels=np.zeros(0, np.int32) if training_labels is None else training_labels)
     atomic_write(path, lambda handle: np.savez_compressed(handle, **arrays))
 
 

@@ -40,6 +40,13 @@ class FuseReport:
         self.points_dropped["max_range"] += stats.dropped_max_range
         self.training_points += stats.training_points
 
+    def combine(self, other: "FuseReport") -> "FuseReport":
+        """The report of both runs (of disjoint scans) together."""
+        dropped = {k: self.points_dropped[k] + other.points_dropped[k] for k in self.points_dropped}
+        return FuseReport(self.scans_fused + other.scans_fused, self.points_in + other.points_in, dropped,
+                          self.training_points + other.training_points, self.seconds_fuse + other.seconds_fuse,
+                          sorted(self.skipped + other.skipped, key=lambda s: s["scan"]))
+
     def to_dict(self) -> dict:
         """Plain dict for JSON."""
         return {"scans_fused": self.scans_fused, "points_in": self.points_in,

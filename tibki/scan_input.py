@@ -7,9 +7,23 @@ import numpy as np
 from .errors import ScanError
 
 
+def host_array(values) -> np.ndarray:
+    """A numpy view of array-like input, without a copy where one is not needed: numpy arrays and
+    CPU torch tensors are viewed as they are; GPU torch tensors and Taichi ndarrays are copied to
+    the host (the map's input pipeline runs there)."""
+    if hasattr(values, "detach") and hasattr(values, "device"):  # torch.Tensor, without importing torch
+        values = values.detach()
+        if str(values.device) != "cpu":
+            values = values.cpu()
+        return values.numpy()
+    if hasattr(values, "to_numpy") and not isinstance(values, np.ndarray):  # ti.ndarray / ti.field
+        return values.to_numpy()
+    return np.asarray(values)
+
+
 def as_points(points, dim: int, name: str = "points") -> np.ndarray:
     """(N, dim) float array from array-like input; raises ScanError on wrong shape or dtype."""
-    array = np.asarray(points)
+    array = host_array(points)
     if array.dtype.kind not in "fiu":
         raise ScanError(f"{name} must be numeric, got dtype {array.dtype}")
     if array.ndim != 2 or array.shape[1] != dim:
@@ -42,7 +56,7 @@ def apply_pose(points: np.ndarray, pose, dim: int):
 
 def as_labels(labels, count: int, low: int, num_class: int, name: str = "labels") -> np.ndarray:
     """(N,) int32 labels in [low, num_class); raises ScanError naming a bad value."""
-    array = np.asarray(labels)
+    array = host_array(labels)
     if array.dtype.kind not in "iub":
         raise ScanError(f"{name} must be integers, got dtype {array.dtype}")
     if array.shape != (count,):

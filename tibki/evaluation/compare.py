@@ -9,10 +9,8 @@ from typing import Optional
 
 import numpy as np
 
+from ..keys import pack_keys, unpack_keys
 from .metrics import OCCUPIED, UNKNOWN, class_iou, coverage, roc_auc, roc_curve, state_precision_recall
-
-KEY_BITS = 21  # keys within ±2^20 voxels (±105 km at 0.1 m) pack into one int64
-
 
 @dataclass
 class Scored:
@@ -34,24 +32,9 @@ def scored_bki(bki_map) -> Scored:
                   table.label.astype(np.int32), bki_map.num_class, table.var.astype(np.float64))
 
 
-def pack_keys(keys) -> np.ndarray:
-    """One int64 per 3-D key (for sorting and matching)."""
-    keys = np.asarray(keys, np.int64)
-    half = 1 << (KEY_BITS - 1)
-    if len(keys) and (keys.min() < -half or keys.max() >= half):
-        raise ValueError(f"voxel keys beyond ±2^{KEY_BITS - 1} cannot be compared; got {keys.min()} … {keys.max()}")
-    shifted = keys + half
-    return (shifted[:, 0] << (2 * KEY_BITS)) | (shifted[:, 1] << KEY_BITS) | shifted[:, 2]
-
-
-def unpack_keys(packed) -> np.ndarray:
-    """Inverse of pack_keys."""
-    mask, half = (1 << KEY_BITS) - 1, 1 << (KEY_BITS - 1)
-    return np.column_stack([(packed >> (2 * KEY_BITS)) & mask, (packed >> KEY_BITS) & mask, packed & mask]) - half
-
-
-def on_keys(scored: Scored, packed_keys) -> Scored:
-    """The map's values at the given packed keys; voxels it lacks get prob 0.5, UNKNOWN, class 0."""
+def on_keys(scored: Scored, packed_keys):
+    """(the map's values at the given packed keys, mask of the keys it has); voxels it lacks get
+    prob 0.5, UNKNOWN, class 0."""
     own = pack_keys(scored.keys)
     order = np.argsort(own)
     position = np.searchsorted(own[order], packed_keys)
@@ -61,7 +44,7 @@ def on_keys(scored: Scored, packed_keys) -> Scored:
     prob = np.where(found, scored.prob[index] if len(own) else 0.5, 0.5)
     state = np.where(found, scored.state[index] if len(own) else UNKNOWN, UNKNOWN).astype(np.int8)
     label = np.where(found, scored.label[index] if len(own) else 0, 0).astype(np.int32)
-    return Scored(unpack_keys(packed_keys), prob, state, label, scored.num_class)
+    return Scored(unpack_keys(packed_keys), prob, state, label, scored.num_class), found
 
 
 def compare_maps(maps: dict, truth_of, roc_points: int = 200) -> dict:
@@ -69,7 +52,8 @@ def compare_maps(maps: dict, truth_of, roc_points: int = 200) -> dict:
 
     maps: name → Scored; truth_of(keys) → VoxelTruth at those keys. Returns
     {"voxels": {...}, name: {auc, roc, free/occupied precision and recall, coverage,
-    occupied voxels, and for semantic maps per-class IoU and mIoU}}.
+    occupied voxels, and for semantic maps per-class IoU and mIoU}}. auc_common is the AUC on
+    the voxels every map observed: accuracy where all have evidence, apart from coverage.
     """
     union = np.unique(np.concatenate([pack_keys(s.keys) for s in maps.values()]))
     truth = truth_of(unpack_keys(union))
@@ -78,11 +62,17 @@ def compare_maps(maps: dict, truth_of, roc_points: int = 200) -> dict:
     occupied_truth = truth_state == OCCUPIED
     out = {"voxels": {"union": int(len(scored)), "scored": int(scored.sum()),
                       "occupied": int(occupied_truth.sum()), "free": int((~occupied_truth).sum())}}
+    placed = {name: on_keys(scored_map, union) for name, scored_map in maps.items()}
+    common = np.logical_and.reduce([found for _, found in placed.values()])
+    out["voxels"]["common"] = int(common.sum())
     for name, scored_map in maps.items():
-        values = on_keys(scored_map, union)
+        values = placed[name][0]
         fpr, tpr, _ = roc_curve(values.prob, occupied_truth)
+        both = occupied_truth[common].any() and not occupied_truth[common].all()
         pick = np.unique(np.linspace(0, len(fpr) - 1, min(roc_points, len(fpr))).astype(int))
-        metrics = {"auc": roc_auc(values.prob, occupied_truth), "roc": [fpr[pick].tolist(), tpr[pick].tolist()],
+        metrics = {"auc": roc_auc(values.prob, occupied_truth),
+                   "auc_common": roc_auc(values.prob[common], occupied_truth[common]) if both else float("nan"),
+                   "roc": [fpr[pick].tolist(), tpr[pick].tolist()],
                    **state_precision_recall(values.state, truth_state), "coverage": coverage(values.state),
                    "observed_voxels": int(len(scored_map.keys)),
                    "occupied_voxels": int(np.sum(scored_map.state == OCCUPIED))}

@@ -1,6 +1,6 @@
 """Text tables of evaluation results."""
 
-COLUMNS = (("auc", "AUC", "{:.3f}"), ("occupied_precision", "occ P", "{:.3f}"), ("occupied_recall", "occ R", "{:.3f}"),
+COLUMNS = (("auc", "AUC", "{:.3f}"), ("auc_common", "AUC∩", "{:.3f}"), ("occupied_precision", "occ P", "{:.3f}"), ("occupied_recall", "occ R", "{:.3f}"),
            ("free_precision", "free P", "{:.3f}"), ("free_recall", "free R", "{:.3f}"),
            ("coverage", "cover", "{:.3f}"), ("miou", "mIoU", "{:.3f}"), ("occupied_voxels", "occupied", "{:,}"),
            ("seconds_fuse", "fuse s", "{:.2f}"))
@@ -17,7 +17,8 @@ def metrics_table(results: dict, points: int = 0) -> str:
         rows.append(f"{name:<18}" + "".join(f"{c:>10}" for c in cells) + rate)
     voxels = results["voxels"]
     rows.append(f"scored on {voxels['scored']:,} voxels ({voxels['occupied']:,} occupied, {voxels['free']:,} free "
-                f"by truth) of the {voxels['union']:,} that any map observed; voxels a map lacks score p = 0.5")
+                f"by truth) of the {voxels['union']:,} that any map observed; voxels a map lacks score p = 0.5; "
+                f"AUC∩ on the {voxels['common']:,} that every map observed")
     return "\n".join(rows)
 
 

@@ -1,0 +1,34 @@
+"""Voxel lookups at points: the index of a point's voxel, and its posterior (prior outside the grid)."""
+import taichi as ti
+
+from .posterior import classify, voxel_posterior
+
+
+@ti.func
+def voxel_index(p, inv_res, key_lo: ti.template(), bounds_lo: ti.template(), bounds_hi: ti.template()):
+    """(field index of the voxel holding point p, whether it lies within [bounds_lo, bounds_hi)).
+
+    The key is floor(p / resolution) computed in float64, as the host computes keys."""
+    dim = ti.static(p.n)
+    I = ti.Vector([0] * dim)
+    inside = True
+    for a in ti.static(range(dim)):
+        I[a] = ti.cast(ti.floor(ti.cast(p[a], ti.f64) * inv_res), ti.i32) - key_lo[a]
+        if I[a] < bounds_lo[a] or I[a] >= bounds_hi[a]:
+            inside = False
+    return I, inside
+
+
+@ti.func
+def index_posterior(counts: ti.template(), I, inside, bounds_lo: ti.template(), priors: ti.template(),
+                    free_thresh, occupied_thresh, var_thresh):
+    """(prob, var, state, label, observed) of the voxel at field index I; the prior when not inside."""
+    dim = ti.static(I.n)
+    J = I
+    weight = 1.0
+    if not inside:
+        for a in ti.static(range(dim)):
+            J[a] = bounds_lo[a]
+        weight = 0.0
+    prob, var, label, _, _, mass = voxel_posterior(counts, J, weight, priors)
+    return prob, var, classify(prob, var, free_thresh, occupied_thresh, var_thresh), label, mass > 0.0

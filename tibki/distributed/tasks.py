@@ -1,0 +1,162 @@
+"""What Dask workers run. Pure functions of their arguments: a retried task recomputes the same
+result, and only results of finished tasks are ever merged, so nothing is counted twice."""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .counts import SparseCounts, merge_counts
+
+
+@dataclass
+class DatasetSpec:
+    """A dataset every worker opens itself: path (the same on every worker), format, reader options."""
+
+    path: str
+    fmt: str = None
+    options: dict = field(default_factory=dict)
+
+    def open(self):
+        """The reader."""
+        from ..readers import open_dataset
+
+        return open_dataset(self.path, self.fmt, **self.options)
+
+
+def ensure_taichi(arch: str = "cpu", threads: int = 0) -> None:
+    """Initialise Taichi in this worker process once (a worker is its own program)."""
+    from ..runtime import init, taichi_initialized
+
+    if not taichi_initialized():
+        init(arch, threads=threads)
+
+
+def fuse_chunk(spec: DatasetSpec, indices, config, on_error: str = "raise", arch: str = "cpu",
+               threads: int = 0):
+    """(SparseCounts, FuseReport) of the scans `indices` fused into a fresh map on this worker."""
+    from ..map import BKIMap
+    from ..pipeline import FuseReport, fuse_scans
+
+    ensure_taichi(arch, threads)
+    bki_map = BKIMap(config)
+    try:
+        report = fuse_scans(bki_map, spec.open(), list(indices), FuseReport(), on_error)
+        return SparseCounts.of_map(bki_map), report
+    finally:
+        bki_map.destroy()
+
+
+def merge_partials(*partials):
+    """One (SparseCounts, FuseReport) from several: counts added exactly, reports combined."""
+    counts = merge_counts(*[c for c, _ in partials])
+    report = partials[0][1]
+    for _, other in partials[1:]:
+        report = report.combine(other)
+    return counts, report
+
+
+# --- spatial tiling ------------------------------------------------------------------
+def tile_of_keys(keys, tile_voxels) -> np.ndarray:
+    """Tile index of each voxel key (floor division per axis)."""
+    return np.floor_divide(np.asarray(keys, np.int64), np.asarray(tile_voxels, np.int64))
+
+
+def training_chunk(spec: DatasetSpec, indices, config, tile_voxels, on_error: str = "raise",
+                   arch: str = "cpu", threads: int = 0):
+    """Training points of the scans `indices`, bucketed by tile: ({tile: (points, labels)}, FuseReport).
+
+    A point goes to every tile whose voxels lie within ℓ of it, so each tile gets all the mass it
+    receives."""
+    from ..errors import TibkiError
+    from ..map import BKIMap
+    from ..pipeline import FuseReport
+
+    ensure_taichi(arch, threads)
+    reader, report = spec.open(), FuseReport()
+    points, labels = [], []
+    bki_map = BKIMap(config)
+    try:
+        for index in indices:
+            try:
+                scan = reader[index]
+                frame = {"origin": scan.origin} if scan.world_frame else {"pose": scan.pose}
+                training = bki_map.training_from_scan(scan.points, labels=scan.labels if config.num_class > 2 else None,
+                                                      free_beams=scan.free_beams, out_of_extent="drop", **frame)
+            except (TibkiError, OSError, ValueError) as exc:
+                if on_error != "skip":
+                    raise
+                report.skipped.append({"scan": int(index), "source": reader.source_of(index), "error": str(exc)})
+                continue
+            report.add(training.stats)
+            points.append(training.points)
+            labels.append(training.labels)
+    finally:
+        bki_map.destroy()
+    return bucket_by_tile(points, labels, config, tile_voxels), report
+
+
+def bucket_by_tile(points, labels, config, tile_voxels) -> dict:
+    """{tile: (points, labels)} with each point in every tile within reach (ℓ) of it."""
+    dim = config.dim
+    if not points:
+        return {}
+    points, labels = np.concatenate(points).astype(np.float32), np.concatenate(labels).astype(np.int32)
+    reach = config.ell + config.resolution  # voxel centres within ℓ, with a voxel of slack
+    tile_m = np.asarray(tile_voxels, np.float64) * config.resolution
+    lo = np.floor((points - reach) / tile_m).astype(np.int64)
+    hi = np.floor((points + reach) / tile_m).astype(np.int64)
+    buckets = {}
+    for offset in np.ndindex(*([2] * dim)):
+        tiles = lo + np.array(offset)
+        pick = np.all(tiles <= hi, axis=1)
+        if not pick.any():
+            continue
+        unique, inverse = np.unique(tiles[pick], axis=0, return_inverse=True)
+        chosen_points, chosen_labels = points[pick], labels[pick]
+        order = np.argsort(inverse.reshape(-1), kind="stable")
+        bounds = np.searchsorted(inverse.reshape(-1)[order], np.arange(len(unique) + 1))
+        for i, tile in enumerate(map(tuple, unique.tolist())):
+            rows = order[bounds[i]:bounds[i + 1]]
+            part = (chosen_points[rows], chosen_labels[rows])
+            if tile in buckets:
+                part = (np.concatenate([buckets[tile][0], part[0]]), np.concatenate([buckets[tile][1], part[1]]))
+            buckets[tile] = part
+    return buckets
+
+
+def tiles_of(buckets: dict) -> list:
+    """The tiles a training chunk touches."""
+    return sorted(buckets)
+
+
+def bucket_of(chunk_result, tile):
+    """One tile's training points from a training chunk's result (empty arrays when none)."""
+    buckets, _ = chunk_result
+    return buckets.get(tuple(tile))
+
+
+def fuse_tile(tile, config, tile_voxels, path: str, scans: int, *buckets, arch: str = "cpu",
+              threads: int = 0) -> dict:
+    """Fuse one tile's training points and write its voxels (only those inside the tile) to `path`;
+    returns its manifest entry."""
+    from ..map import BKIMap
+    from ..mapfile import save_counts
+
+    ensure_taichi(arch, threads)
+    tile = np.asarray(tile, np.int64)
+    tile_voxels = np.asarray(tile_voxels, np.int64)
+    key_lo, key_hi = tile * tile_voxels, (tile + 1) * tile_voxels
+    margin = 4 * (config.ell + config.resolution)
+    extent = (tile_voxels * config.resolution + 2 * margin).tolist()
+    center = ((key_lo + key_hi) / 2 * config.resolution).tolist()
+    bki_map = BKIMap(config.replace(extent=extent, map_center=center))
+    try:
+        for bucket in buckets:
+            if bucket is not None and len(bucket[0]):
+                bki_map.insert_training(bucket[0], bucket[1])
+        table = bki_map.extract()
+    finally:
+        bki_map.destroy()
+    inside = np.all((table.keys >= key_lo) & (table.keys < key_hi), axis=1)
+    save_counts(path, config, table.keys[inside], table.counts[inside], scans)
+    return {"tile": tile.tolist(), "key_lo": key_lo.tolist(), "key_hi": key_hi.tolist(),
+            "voxels": int(inside.sum())}
