@@ -61,7 +61,8 @@ def on_cluster(folder, config, count: int, workers: int, chunk_size: int) -> dic
 
 
 def merge_cost(folder, config, count: int, chunk_size: int) -> dict:
-    """Seconds and bytes of merging the partial maps of count/chunk_size chunks in one process."""
+    """Seconds and bytes of merging the partial maps of count/chunk_size chunks in one process:
+    on a Taichi grid (what the workers do) and with numpy's sort-based merge_counts."""
     from tibki.readers import PcdFolder
 
     reader = PcdFolder(folder)
@@ -72,10 +73,20 @@ def merge_cost(folder, config, count: int, chunk_size: int) -> dict:
             reader[i].insert_into(m, out_of_extent="drop")
         parts.append(SparseCounts.of_map(m))
         m.destroy()
+    from tibki.distributed.tasks import merge_partials
+    from tibki.pipeline import FuseReport
+
+    merge_partials(config, (parts[0], FuseReport()))  # compile
     start = time.perf_counter()
-    merged = merge_counts(*parts)
-    return {"parts": len(parts), "seconds": time.perf_counter() - start, "bytes_in": sum(p.nbytes for p in parts),
-            "voxels_out": len(merged), "voxels_in": sum(len(p) for p in parts)}
+    merged, _ = merge_partials(config, *[(p, FuseReport()) for p in parts])
+    seconds_grid = time.perf_counter() - start
+    start = time.perf_counter()
+    reference = merge_counts(*parts)
+    seconds_numpy = time.perf_counter() - start
+    assert len(reference) == len(merged)
+    return {"parts": len(parts), "seconds": seconds_grid, "seconds_numpy_merge": seconds_numpy,
+            "bytes_in": sum(p.nbytes for p in parts), "voxels_out": len(merged),
+            "voxels_in": sum(len(p) for p in parts)}
 
 
 def main(args=None) -> dict:
@@ -112,7 +123,8 @@ def main(args=None) -> dict:
     print(f"2 vs 1 workers: {result['speedup_2_vs_1_workers']:.2f}×; 2 workers vs one process: "
           f"{result['ratio_2_workers_vs_single_process']:.2f}×")
     print(f"merge of {merge['parts']} partial maps ({merge['voxels_in']:,} rows, {merge['bytes_in'] / 1e6:.1f} MB) "
-          f"→ {merge['voxels_out']:,} voxels in {merge['seconds']:.2f} s")
+          f"→ {merge['voxels_out']:,} voxels in {merge['seconds']:.2f} s on a Taichi grid "
+          f"({merge['seconds_numpy_merge']:.2f} s with numpy's merge_counts)")
     if opts.json:
         Path(opts.json).write_text(json.dumps(result, indent=1))
     return result

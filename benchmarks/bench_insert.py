@@ -155,9 +155,10 @@ def main(args=None) -> list:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", help="write every figure to this JSON file")
+    parser.add_argument("--arch", default="cpu", help="cpu or cuda (the baselines always run on the CPU)")
     opts = parser.parse_args(args)
     if not tibki.taichi_initialized():
-        tibki.init("cpu", threads=opts.threads, offline_cache=True)
+        tibki.init(opts.arch, threads=opts.threads if opts.arch == "cpu" else 0, offline_cache=True)
     beams, azimuths = (8, 256) if opts.tiny else (64, 2048)
     origin = np.array([0.0, 0.0, 1.5])
     points, _ = synthetic_scan(origin=origin, beams=beams, azimuths=azimuths, max_range=30.0)
@@ -182,6 +183,7 @@ def main(args=None) -> list:
         print(" ".join(fmt.format(r[key]) if key in r else f"{'-':>10}" for key, fmt in columns))
     if opts.json:
         meta = {"machine": platform.platform(), "processor": platform.processor(), "threads": opts.threads,
+                "arch": opts.arch,
                 "tiny": opts.tiny}
         Path(opts.json).parent.mkdir(parents=True, exist_ok=True)
         Path(opts.json).write_text(json.dumps({"meta": meta, "results": results}, indent=2))

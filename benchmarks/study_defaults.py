@@ -1,6 +1,6 @@
 """Which parameters map best? A reproducible study on simulated worlds with exact truth.
 
-Fuses the same simulated scans with the original BGKOctoMap parameters (resolution 0.1 m,
+Fuses the same simulated scans with the original BGKOctoMap parameters (preset "original") (resolution 0.1 m,
 ℓ 0.2, σ0 1, free samples every 0.5 m along the whole beam) and with one change at a time —
 ℓ, σ0, free_resolution, free samples only near the hit (free_span), a free margin before the
 hit, beams without a return as free space — plus combinations, on three procedural worlds
@@ -43,6 +43,7 @@ CANDIDATES = {
     "ell=0.3 free_res=0.25": ({"ell": 0.3, "free_resolution": 0.25}, False),
     "ell=0.3 free_margin=0.1": ({"ell": 0.3, "free_margin": 0.1}, False),
     "ell=0.3 free_res=0.25 free_margin=0.1": ({"ell": 0.3, "free_resolution": 0.25, "free_margin": 0.1}, False),
+    "ell=0.3 free_margin=0.1 no-return free": ({"ell": 0.3, "free_margin": 0.1}, True),
 }
 METRICS = ("auc", "auc_common", "miou", "occupied_precision", "occupied_recall", "free_precision", "free_recall", "coverage",
            "seconds_fuse")
@@ -55,7 +56,7 @@ def run_set(world, lidar, scans: int, candidates: dict) -> dict:
     without = [dataclasses.replace(s, free_beams=None) for s in with_no_return]
     runs = []
     for name, (changes, no_return_free) in candidates.items():
-        config = tibki.MapConfig(max_range=lidar.max_range, num_class=sim.NUM_CLASSES, **changes)
+        config = tibki.preset("original", max_range=lidar.max_range, num_class=sim.NUM_CLASSES, **changes)
         runs.append(experiment.fuse_bki(with_no_return if no_return_free else without, config, name))
     return experiment.score_runs(runs, world)
 
@@ -66,13 +67,20 @@ def main(args=None) -> dict:
     parser.add_argument("--tiny", action="store_true", help="smoke-test size: 2 scans, small sensors, 3 candidates")
     parser.add_argument("-o", "--outdir", default=str(Path(__file__).parent / "results"))
     parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--only", help="comma-separated candidate names (default: all)")
+    parser.add_argument("--seed-shift", type=int, default=0, help="add this to every world's seed (fresh worlds)")
     opts = parser.parse_args(args)
     if not tibki.taichi_initialized():
         tibki.init("cpu", threads=opts.threads)
     scans = 2 if opts.tiny else 8
     candidates = dict(list(CANDIDATES.items())[:3]) if opts.tiny else CANDIDATES
+    if opts.only:
+        unknown = set(opts.only.split(",")) - set(CANDIDATES)
+        if unknown:
+            parser.error(f"unknown candidates {sorted(unknown)}; known: {list(CANDIDATES)}")
+        candidates = {name: CANDIDATES[name] for name in opts.only.split(",")}
     sensors = {k: {**v, "beams": 8, "azimuths": 128} for k, v in SENSORS.items()} if opts.tiny else SENSORS
-    worlds = WORLDS[:1] if opts.tiny else WORLDS
+    worlds = [(name, seed + opts.seed_shift) for name, seed in (WORLDS[:1] if opts.tiny else WORLDS)]
     started = time.perf_counter()
     sets = {}
     for world_name, seed in worlds:
@@ -90,7 +98,7 @@ def main(args=None) -> dict:
         "sets": sets, "mean": summary, "seconds": time.perf_counter() - started}
     outdir = Path(opts.outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    stem = "defaults_study_tiny" if opts.tiny else "defaults_study"
+    stem = "defaults_study_tiny" if opts.tiny else "defaults_study" + (f"_seeds+{opts.seed_shift}" if opts.seed_shift else "")
     (outdir / f"{stem}.json").write_text(json.dumps(report, indent=1))
     (outdir / f"{stem}.md").write_text(markdown(report))
     print(markdown(report))

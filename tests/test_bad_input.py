@@ -57,7 +57,7 @@ def test_points_outside_the_extent(make_map):
 
 
 def test_default_extent_covers_a_square_kilometre(make_map):
-    m = make_map(MapConfig())
+    m = make_map(MapConfig(ell=0.2))  # the hand-worked key bounds below assume ℓ = 0.2
     corners = np.array([[-511.0, -511.0, -31.0], [511.0, 511.0, 31.0], [500.0, -500.0, 0.0]], np.float32)
     assert m.insert_training(corners, [1, 0, 1]) == 3
     table = m.extract()

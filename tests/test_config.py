@@ -3,9 +3,12 @@ import pytest
 from tibki import ConfigError, MapConfig, preset
 
 
-def test_defaults_are_the_original_parameter_names():
+def test_defaults_use_the_original_parameter_names():
     cfg = MapConfig()
-    assert (cfg.resolution, cfg.sf2, cfg.ell, cfg.free_resolution, cfg.ds_resolution) == (0.1, 1.0, 0.2, 0.5, 0.1)
+    assert (cfg.resolution, cfg.sf2, cfg.ell, cfg.free_resolution, cfg.ds_resolution) == (0.1, 1.0, 0.3, 0.5, 0.1)
+    assert cfg.free_margin == 0.1  # chosen by benchmarks/study_defaults.py; the original recipe is preset "original"
+    original = preset("original")
+    assert (original.ell, original.free_margin, original.var_thresh) == (0.2, 0.0, 1.0)
     assert (cfg.max_range, cfg.free_thresh, cfg.occupied_thresh) == (-1.0, 0.3, 0.7)
     assert cfg.num_class == 2 and cfg.dim == 3 and cfg.kernel == "sparse"
     assert cfg.class_priors == [0.001, 0.001]

@@ -1,4 +1,5 @@
 """Fusion on Dask: exact merges, two local workers equal one process, tiled maps, a killed worker."""
+import functools
 import json
 import os
 import signal
@@ -125,7 +126,8 @@ def test_a_killed_worker_is_recomputed_and_nothing_counts_twice(scan_folder, ref
     holder = next(iter(cluster.who_has(list(done)).values()))[0]
     pids = cluster.run(os.getpid)
     os.kill(pids[holder], signal.SIGKILL)  # its finished partial maps are lost with it
-    total = tree_reduce(cluster, chunks, tasks.merge_partials, fan_in=2).result(timeout=240)
+    merge = functools.partial(tasks.merge_partials, config, threads=1)
+    total = tree_reduce(cluster, chunks, merge, fan_in=2).result(timeout=240)
     counts, report = total
     assert counts.scans == SCANS and report.scans_fused == SCANS
     order = np.lexsort(counts.keys.T[::-1])

@@ -55,7 +55,7 @@ def test_destroyed_map_is_unusable_and_its_tree_is_reused(make_map):
 
 
 def test_stats_report_the_layout(make_map):
-    m = make_map(MapConfig())
+    m = make_map(MapConfig(ell=0.2))  # ℓ = 0.2 reaches the 3 × 3 × 3 voxels around the point
     m.insert_training([[0.05, 0.05, 0.05]], [1])
     stats = m.stats()
     assert stats["layout"].startswith("pointer") and stats["observed_voxels"] == 27
@@ -66,7 +66,7 @@ def test_many_maps_share_trees_but_not_voxels(make_map):
     from tibki.kernels.grid import SLOTS_PER_ARENA
 
     count = SLOTS_PER_ARENA + 3  # spans two arenas
-    maps = [make_map(MapConfig()) for _ in range(count)]
+    maps = [make_map(MapConfig(ell=0.2)) for _ in range(count)]  # ℓ-balls of ±2 voxels, 4 voxels apart
     for i, m in enumerate(maps):
         m.insert_training([[0.05 + 0.4 * i, 0.05, 0.05]], [1])
     maps[2].destroy()  # clearing one slot leaves the others alone

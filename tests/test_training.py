@@ -2,7 +2,12 @@
 import numpy as np
 import pytest
 
-from tibki import MapConfig
+from tibki import MapConfig, preset
+
+
+def recipe(**changes):
+    """The original recipe (free samples up to the hit), as these hand-worked cases assume."""
+    return preset("original", **changes)
 
 
 def beam_samples_reference(hit, origin, free_res):
@@ -32,7 +37,7 @@ def sort_rows(a):
 
 
 def test_single_beam_without_downsampling(make_map):
-    m = make_map(MapConfig(ds_resolution=-1, free_resolution=0.5))
+    m = make_map(recipe(ds_resolution=-1, free_resolution=0.5))
     train = m.training_from_scan([[2.0, 0.0, 1.0]], origin=[0.0, 0.0, 1.0])
     free = train.points[train.labels == 0]
     # d = 0.5, 1.0, 1.5, then l − r = 1.5 again, plus the origin
@@ -42,7 +47,7 @@ def test_single_beam_without_downsampling(make_map):
 
 
 def test_downsampling_merges_and_votes(make_map):
-    m = make_map(MapConfig(num_class=5, ds_resolution=0.1, free_resolution=10.0))
+    m = make_map(recipe(num_class=5, ds_resolution=0.1, free_resolution=10.0))
     points = np.array([[1.01, 1.01, 1.01], [1.03, 1.05, 1.02], [1.08, 1.02, 1.09], [1.51, 1.0, 1.0]], np.float32)
     train = m.training_from_scan(points, origin=[1.45, 1.05, 1.05], labels=[2, 3, 2, 1])
     hits = train.points[train.labels > 0]
@@ -52,7 +57,7 @@ def test_downsampling_merges_and_votes(make_map):
 
 
 def test_random_scan_matches_numpy_recipe(make_map, rng):
-    cfg = MapConfig(ds_resolution=0.1, free_resolution=0.3, max_range=6.0)
+    cfg = recipe(ds_resolution=0.1, free_resolution=0.3, max_range=6.0)
     m = make_map(cfg)
     origin = np.array([0.3, -0.2, 1.1])
     directions = rng.normal(size=(800, 3))
@@ -74,7 +79,7 @@ def test_random_scan_matches_numpy_recipe(make_map, rng):
 
 
 def test_nonfinite_points_are_dropped_and_counted(make_map):
-    m = make_map(MapConfig())
+    m = make_map(recipe())
     points = np.array([[1, 1, 1], [np.nan, 0, 0], [np.inf, 1, 1], [1.5, 1, 1]], np.float32)
     stats = m.insert_scan(points, origin=[0, 0, 1])
     assert stats.points_in == 4 and stats.dropped_nonfinite == 2 and stats.hits == 2
@@ -83,15 +88,15 @@ def test_nonfinite_points_are_dropped_and_counted(make_map):
 def test_max_range_free_keeps_far_beams_as_free_space(make_map):
     base = dict(max_range=2.0, ds_resolution=-1, free_resolution=0.5)
     far_hit = [[5.0, 0.0, 0.0]]
-    dropped = make_map(MapConfig(**base)).training_from_scan(far_hit, origin=[0, 0, 0])
+    dropped = make_map(recipe(**base)).training_from_scan(far_hit, origin=[0, 0, 0])
     assert dropped.stats.dropped_max_range == 1 and len(dropped.points) == 0
-    kept = make_map(MapConfig(max_range_free=True, **base)).training_from_scan(far_hit, origin=[0, 0, 0])
+    kept = make_map(recipe(max_range_free=True, **base)).training_from_scan(far_hit, origin=[0, 0, 0])
     assert kept.stats.hits == 0 and np.all(kept.labels == 0)
     assert np.max(kept.points[:, 0]) == pytest.approx(1.5) and len(kept.points) == 5  # 0, .5, 1, 1.5, 1.5
 
 
 def test_sensor_frame_points_with_pose(make_map):
-    m = make_map(MapConfig(ds_resolution=-1))
+    m = make_map(recipe(ds_resolution=-1))
     pose = np.eye(4)
     pose[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]  # 90° about z
     pose[:3, 3] = [1.0, 2.0, 0.5]
@@ -101,7 +106,7 @@ def test_sensor_frame_points_with_pose(make_map):
 
 
 def test_2d_scan_with_pose(make_map):
-    m = make_map(MapConfig(dim=2, ds_resolution=-1, free_resolution=1.0))
+    m = make_map(recipe(dim=2, ds_resolution=-1, free_resolution=1.0))
     pose = np.array([[1.0, 0, 3.0], [0, 1.0, 4.0], [0, 0, 1.0]])
     train = m.training_from_scan([[2.5, 0.0]], pose=pose)
     np.testing.assert_allclose(train.points[train.labels == 1], [[5.5, 4.0]])
@@ -109,7 +114,7 @@ def test_2d_scan_with_pose(make_map):
 
 
 def test_free_beams_carve_free_space_only(make_map):
-    m = make_map(MapConfig(ds_resolution=-1, free_resolution=0.5, max_range=2.0))
+    m = make_map(recipe(ds_resolution=-1, free_resolution=0.5, max_range=2.0))
     train = m.training_from_scan(np.empty((0, 3)), origin=[0, 0, 0], free_beams=[[0.0, 5.0, 0.0]])
     assert train.stats.free_beams == 1 and train.stats.hits == 0 and np.all(train.labels == 0)
     assert np.max(train.points[:, 1]) == pytest.approx(1.5)  # cut at max_range 2: 0.5, 1, 1.5, 1.5
@@ -118,7 +123,7 @@ def test_free_beams_carve_free_space_only(make_map):
 
 
 def test_free_margin_stops_short_of_the_hit(make_map):
-    m = make_map(MapConfig(ds_resolution=-1, free_resolution=0.5, free_margin=0.6))
+    m = make_map(recipe(ds_resolution=-1, free_resolution=0.5, free_margin=0.6))
     train = m.training_from_scan([[3.0, 0.0, 0.0]], origin=[0.0, 0.0, 0.0])
     free = np.sort(train.points[train.labels == 0][:, 0])
     # beam shortened to 2.4: samples at 0.5 … 2.0, one at 2.4 − 0.5 = 1.9, and the origin
@@ -126,7 +131,7 @@ def test_free_margin_stops_short_of_the_hit(make_map):
 
 
 def test_free_span_keeps_only_samples_near_the_hit(make_map):
-    m = make_map(MapConfig(ds_resolution=-1, free_resolution=0.5, free_span=1.2))
+    m = make_map(recipe(ds_resolution=-1, free_resolution=0.5, free_span=1.2))
     train = m.training_from_scan([[3.0, 0.0, 0.0], [0.0, 1.0, 0.0]], origin=[0.0, 0.0, 0.0])
     free = train.points[train.labels == 0]
     # beam 1 (3 m): lattice samples within 1.2 m of its end, 2.0 and 2.5, plus 3 − 0.5 = 2.5; no origin

@@ -23,6 +23,8 @@ _EXPORTS = {
     "ScanStats": "training", "TrainingSet": "training", "Posterior": "voxels", "VoxelTable": "voxels",
 }
 
+_SUBPACKAGES = ("sim", "evaluation", "distributed", "readers")  # tibki.sim etc. without importing them first
+
 __all__ = sorted(_EXPORTS)
 
 
@@ -31,8 +33,10 @@ def __getattr__(name):
         value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
         globals()[name] = value
         return value
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_EXPORTS))
+    return sorted(set(globals()) | set(_EXPORTS) | set(_SUBPACKAGES))

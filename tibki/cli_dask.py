@@ -23,12 +23,9 @@ def fuse_with_dask(dataset, fmt, options, indices, cfg, outdir: Path, exports, w
     """Fuse on Dask and write OUTDIR as the single-process fuse does (or a tiled map with tile_size)."""
     import tibki
     from tibki import pipeline
+    from tibki.cli import _fail as fail
     from tibki.distributed import DatasetSpec, TiledMap, fuse_on_dask, fuse_tiled_on_dask
     from tibki.exports import export_map
-
-    def fail(message):
-        typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
-        raise typer.Exit(2)
 
     spec = DatasetSpec(str(Path(dataset).resolve()), fmt, {k: str(v) if isinstance(v, Path) else v
                                                           for k, v in options.items() if v is not None})
@@ -96,7 +93,9 @@ class _progress:
         self.bar.start()
 
     def advance(self, n: int) -> None:
+        """n more scans are fused."""
         self.bar.update(self.task, advance=n)
 
     def stop(self) -> None:
+        """Close the bar."""
         self.bar.stop()

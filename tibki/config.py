@@ -28,7 +28,7 @@ class MapConfig:
         sf2: σ0, the kernel's signal variance (its value at distance 0).
         ell: ℓ, the kernel's length scale in metres; training points reach voxels within ℓ.
         free_resolution: spacing of free-space samples along each beam (metres).
-        free_margin: free samples stop this far short of a hit (0 = the original recipe).
+        free_margin: free samples stop this far short of a hit, in metres (0 = the original recipe).
         free_span: free samples only within this many metres before a beam's end (−1 = the whole beam).
         ds_resolution: voxel size for down-sampling hits and free samples; ≤ 0 turns it off.
         max_range: hits farther than this from the sensor are dropped; −1 = unlimited.
@@ -48,9 +48,9 @@ class MapConfig:
 
     resolution: float = 0.1
     sf2: float = 1.0
-    ell: float = 0.2
+    ell: float = 0.3
     free_resolution: float = 0.5
-    free_margin: float = 0.0
+    free_margin: float = 0.1
     free_span: float = -1.0
     ds_resolution: float = 0.1
     max_range: float = -1.0
@@ -206,12 +206,13 @@ def _positive(config, *names):
             raise ConfigError(f"config field '{name}' must be > 0, got {getattr(config, name)}")
 
 
-# Parameters the BGKOctoMap authors used with their sim_structured data.
-LA3DM_SIM_STRUCTURED = dict(resolution=0.1, sf2=1.0, ell=0.2, free_resolution=0.5, ds_resolution=0.1,
-                            max_range=8.0, free_thresh=0.3, occupied_thresh=0.7, var_thresh=100.0,
-                            prior_A=0.001, prior_B=0.001)
+# The original BGKOctoMap parameters (tibki's defaults differ: benchmarks/study_defaults.py).
+ORIGINAL = dict(resolution=0.1, sf2=1.0, ell=0.2, free_resolution=0.5, free_margin=0.0, ds_resolution=0.1,
+                free_thresh=0.3, occupied_thresh=0.7, var_thresh=1.0, prior_A=0.001, prior_B=0.001)
+# What the BGKOctoMap authors used with their sim_structured data.
+LA3DM_SIM_STRUCTURED = {**ORIGINAL, "max_range": 8.0, "var_thresh": 100.0}
 
-PRESETS = {"la3dm_sim_structured": LA3DM_SIM_STRUCTURED}
+PRESETS = {"original": ORIGINAL, "la3dm_sim_structured": LA3DM_SIM_STRUCTURED}
 
 
 def preset(name: str, **changes) -> MapConfig:

@@ -1,4 +1,5 @@
 """Client side: split scans into chunks, submit them, reduce partial maps as a tree, or build tiles."""
+import functools
 import json
 from pathlib import Path
 
@@ -23,7 +24,8 @@ def tree_reduce(client, futures: list, merge, fan_in: int = 4):
     """One future from many by merging fan_in at a time on the workers (depth ⌈log_fan_in n⌉)."""
     level = 0
     while len(futures) > 1:
-        futures = [client.submit(merge, *futures[i:i + fan_in], key=f"tibki-merge-{level}-{i}-{futures[i].key}")
+        futures = [client.submit(merge, *futures[i:i + fan_in], key=f"tibki-merge-{level}-{i}-{futures[i].key}",
+                                 retries=3)
                    for i in range(0, len(futures), fan_in)]
         level += 1
     return futures[0]
@@ -36,7 +38,7 @@ def fuse_on_dask(client, spec: DatasetSpec, indices, config, chunk_size: int = 2
     chunks = chunks_of(indices, chunk_size)
     futures = [client.submit(tasks.fuse_chunk, spec, chunk, config, on_error, "cpu", threads_per_task,
                              retries=retries, pure=False) for chunk in chunks]
-    result = tree_reduce(client, futures, tasks.merge_partials)
+    result = tree_reduce(client, futures, functools.partial(tasks.merge_partials, config, threads=threads_per_task))
     if progress is not None:  # progress(scans done) as chunks finish
         from dask.distributed import as_completed
 

@@ -4,7 +4,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .counts import SparseCounts, merge_counts
+from .counts import SparseCounts
 
 
 @dataclass
@@ -45,13 +45,26 @@ def fuse_chunk(spec: DatasetSpec, indices, config, on_error: str = "raise", arch
         bki_map.destroy()
 
 
-def merge_partials(*partials):
-    """One (SparseCounts, FuseReport) from several: counts added exactly, reports combined."""
-    counts = merge_counts(*[c for c, _ in partials])
+def merge_partials(config, *partials, arch: str = "cpu", threads: int = 0):
+    """One (SparseCounts, FuseReport) from several: counts added on a Taichi grid of `config`
+    (a parallel scatter, then extraction; several times faster than numpy's sort-based sum of
+    merge_counts), reports combined."""
+    from ..map import BKIMap
+
+    ensure_taichi(arch, threads)
+    bki_map = BKIMap(config)
+    try:
+        for counts, _ in partials:
+            bki_map.add_counts(counts.keys, counts.counts)
+        merged = SparseCounts.of_map(bki_map)
+    finally:
+        bki_map.destroy()
+    merged.scans = sum(c.scans for c, _ in partials)
+    merged.training_points = sum(c.training_points for c, _ in partials)
     report = partials[0][1]
     for _, other in partials[1:]:
         report = report.combine(other)
-    return counts, report
+    return merged, report
 
 
 # --- spatial tiling ------------------------------------------------------------------
