@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
+from .posterior import channel_index
+
 # Node sizes matter too (measured): with 16-40 KB pointer or leaf nodes a process crashed after
 # 8-30 trees; with 64-byte pointer nodes and leaf blocks within 8 KB, 60 maps alive at once and
 # 100 made and destroyed in turn ran clean.
@@ -53,10 +55,10 @@ class Arena:
     few trees however many maps it makes: Taichi 1.7.x crashes after some 16-30 trees.
     """
 
-    def __init__(self, dim: int, slot_shape: tuple, channels: int, dtype, slots: int):
-        self.dim, self.channels, self.dtype, self.slots = dim, channels, dtype, slots
+    def __init__(self, dim: int, slot_shape: tuple, channels: int, dtype, slots: int, layout: str = "sparse"):
+        self.dim, self.channels, self.dtype, self.slots, self.layout = dim, channels, dtype, slots, layout
         self.leaf = leaf_block(dim, channels)
-        branching = POINTER_BRANCHING[dim]
+        branching = POINTER_BRANCHING[dim] if layout == "sparse" else ()
         self.span = self.leaf * int(np.prod(branching))
         self.slot_shape = tuple(int(n) for n in slot_shape)
         shape = (self.slot_shape[0] * slots,) + self.slot_shape[1:]
@@ -64,7 +66,9 @@ class Arena:
         chan = (1,) if channels else ()
         builder = ti.FieldsBuilder()
         self.field = ti.field(dtype)
-        levels = [builder.pointer(axes, tuple(n // self.span for n in shape) + chan)]
+        # dense: backends without pointer SNodes (Vulkan, Metal, OpenGL) get a dense window of blocks
+        top = builder.pointer if layout == "sparse" else builder.dense
+        levels = [top(axes, tuple(n // self.span for n in shape) + chan)]
         for b in branching:
             levels.append(levels[-1].pointer(axes, (b,) * dim + chan))
         with quiet_taichi_log():
@@ -75,14 +79,18 @@ class Arena:
         self.level_spans = tuple(self.leaf * int(np.prod(branching[j:])) for j in range(len(branching) + 1))
         self.tree = builder.finalize()
         self.free_slots = list(range(slots - 1, -1, -1))
-        global _trees_built
-        _trees_built += 1
+        global _trees_built, _dense_trees_built
+        if layout == "sparse":
+            _trees_built += 1
+        else:  # the heap corruption that caps trees was measured with pointer trees only
+            _dense_trees_built += 1
 
-    def fits(self, dim: int, channels: int, dtype, shape: tuple) -> bool:
+    def fits(self, dim: int, channels: int, dtype, shape: tuple, layout: str = "sparse") -> bool:
         """Whether a free slot of this arena can hold a grid of this kind and shape."""
-        kind = (self.dim, self.channels, self.dtype, self.leaf)
-        return (bool(self.free_slots) and kind == (dim, channels, dtype, leaf_block(dim, channels))
-                and all(have >= need for have, need in zip(self.slot_shape, shape)))
+        kind = (self.dim, self.channels, self.dtype, self.leaf, self.layout)
+        return (bool(self.free_slots) and kind == (dim, channels, dtype, leaf_block(dim, channels), layout)
+                and all(have >= need for have, need in zip(self.slot_shape, shape))
+                and (layout == "sparse" or tuple(shape) == self.slot_shape))  # a dense window is exactly its size
 
     def destroy(self) -> None:
         """Destroy the tree; every grid of this arena becomes invalid."""
@@ -164,17 +172,37 @@ class SparseGrid:
         return lo, lo + np.asarray(self.shape, np.int32)
 
     def clear(self) -> None:
-        """Deactivate this grid's blocks, deepest pointer level first; values read as 0 afterwards."""
+        """Deactivate this grid's blocks, deepest pointer level first; values read as 0 afterwards.
+        A dense grid (its arena's only slot) is zeroed instead."""
+        if self.arena.layout == "dense":
+            # block by block: one launch over all voxels (field.fill) exceeds Vulkan dispatch limits
+            zero_blocks(self.arena.field, tuple(n // self.leaf for n in self.arena.slot_shape), self.leaf,
+                        self.arena.channels)
+            return
         with quiet_taichi_log():
             # Taichi's deactivate casts its own block indices and logs a warning when compiling.
             deactivate_levels(tuple(reversed(self.arena.levels)), tuple(reversed(self.arena.level_spans)),
                               self.index_lo, self.index_hi)
 
 
-def grid_shape(dim: int, extent_voxels, leaf: int) -> tuple:
-    """Voxels per axis, rounded up to whole top-level cells."""
-    span = leaf * int(np.prod(POINTER_BRANCHING[dim]))
+def grid_shape(dim: int, extent_voxels, leaf: int, layout: str = "sparse") -> tuple:
+    """Voxels per axis, rounded up to whole top-level cells (whole leaf blocks when dense)."""
+    span = leaf * int(np.prod(POINTER_BRANCHING[dim])) if layout == "sparse" else leaf
     return tuple(int(-(-int(n) // span) * span) for n in extent_voxels)
+
+
+@ti.kernel
+def zero_blocks(field: ti.template(), block_counts: ti.template(), leaf: ti.template(), channels: ti.template()):
+    """Set every value of a dense-layout grid to zero, one leaf block per thread."""
+    dim = ti.static(len(block_counts))
+    for B in ti.grouped(ti.ndrange(*block_counts)):
+        for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+            I = B * leaf + v
+            if ti.static(channels == 0):
+                field[I] = 0
+            else:
+                for c in range(channels):
+                    field[channel_index(I, c)] = 0
 
 
 @ti.kernel
@@ -193,6 +221,7 @@ SLOTS_PER_ARENA = 8
 MIN_ROUNDED_SIDE = {2: 16384, 3: 2048}
 _arenas = []
 _trees_built = 0
+_dense_trees_built = 0
 
 
 def max_trees() -> int:
@@ -200,20 +229,34 @@ def max_trees() -> int:
     return int(os.environ.get("TIBKI_MAX_TREES", "12"))
 
 
+def dense_budget_bytes() -> int:
+    """Largest dense window a map may allocate (TIBKI_DENSE_BYTES, default 2 GiB)."""
+    return int(float(os.environ.get("TIBKI_DENSE_BYTES", str(2 * 1024 ** 3))))
+
+
 def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
-                 at_least=None) -> SparseGrid:
+                 at_least=None, layout: str = "sparse") -> SparseGrid:
     """An empty grid covering extent_voxels voxels from key_lo: a free slot of a fitting arena.
 
     round_up builds arenas of power-of-two cubes, so that later, larger requests still fit;
-    at_least (voxels per axis) is the smallest slot shape of a newly built arena.
-    Raises RuntimeError instead of building more trees than max_trees().
+    at_least (voxels per axis) is the smallest slot shape of a newly built arena. layout
+    "dense" builds a dense window (one slot per arena) for backends without pointer SNodes.
+    Raises RuntimeError instead of building more trees than max_trees(), and ValueError when a
+    dense window would exceed dense_budget_bytes().
     """
-    needed = voxels = grid_shape(dim, extent_voxels, leaf_block(dim, channels))
-    fitting = [a for a in _arenas if a.tree is not None and a.fits(dim, channels, dtype, needed)]
+    needed = voxels = grid_shape(dim, extent_voxels, leaf_block(dim, channels), layout)
+    if layout == "dense":
+        size = float(np.prod(needed, dtype=np.float64)) * max(channels, 1) * 4
+        if size > dense_budget_bytes():
+            raise ValueError(f"a dense grid of {list(needed)} voxels × {max(channels, 1)} values needs "
+                             f"{size / 2 ** 30:.1f} GiB, over TIBKI_DENSE_BYTES = {dense_budget_bytes() / 2 ** 30:.1f} "
+                             f"GiB: give the map a smaller extent (MapConfig.extent)")
+        round_up, at_least = False, None
+    fitting = [a for a in _arenas if a.tree is not None and a.fits(dim, channels, dtype, needed, layout)]
     if fitting:
         arena = min(fitting, key=lambda a: float(np.prod(a.slot_shape, dtype=np.float64)))
     else:
-        if _trees_built >= max_trees():
+        if layout == "sparse" and _trees_built >= max_trees():
             raise RuntimeError(
                 f"tibki has built {_trees_built} sparse Taichi trees in this process, its limit "
                 f"(TIBKI_MAX_TREES={max_trees()}): Taichi 1.7.x crashes once a process has built some "
@@ -224,7 +267,7 @@ def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up
             needed = (side,) * dim
         if at_least is not None:  # build for the common size, so that later maps of it fit too
             needed = grid_shape(dim, np.maximum(needed, at_least), leaf_block(dim, channels))
-        arena = Arena(dim, needed, channels, dtype, SLOTS_PER_ARENA)
+        arena = Arena(dim, needed, channels, dtype, SLOTS_PER_ARENA if layout == "sparse" else 1, layout)
         _arenas.append(arena)
     return SparseGrid(arena=arena, slot=arena.free_slots.pop(), key_lo=np.asarray(key_lo, dtype=np.int32),
                       voxels=voxels)
@@ -238,8 +281,13 @@ def release_grid(grid: SparseGrid, cleared: bool = False) -> None:
 
 
 def trees_built() -> int:
-    """Number of sparse trees this process has built."""
+    """Number of sparse (pointer) trees this process has built."""
     return _trees_built
+
+
+def dense_trees_built() -> int:
+    """Number of dense-layout trees this process has built (not capped by max_trees)."""
+    return _dense_trees_built
 
 
 def free_unused_arenas() -> None:

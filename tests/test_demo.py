@@ -112,3 +112,25 @@ def test_semantic_occupancy_marginal_equals_the_occupancy_map(make_map):
     np.testing.assert_allclose(b.counts[:, 1:].sum(axis=1), a.counts[:, 1], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(b.prob, a.prob, atol=1e-5)
     assert np.mean(a.state == b.state) > 0.9999
+
+
+def test_eval_against_an_octomap_file(demo_dir, tmp_path):
+    pyoctomap = pytest.importorskip("pyoctomap")
+    from tibki.evaluation import octomap_truth
+
+    world = make_world("yard", seed=0)
+    scans = simulate(world, Lidar(beams=12, azimuths=240), loop_trajectory(world, 3), seed=0)
+    tree, _ = octomap_from_scans(scans, 0.1, 30.0)
+    assert tree.writeBinary(str(tmp_path / "truth.bt"))
+    result = runner.invoke(app, ["eval", str(demo_dir / "tibki.npz"), "--truth", str(tmp_path / "truth.bt"),
+                                 "-o", str(tmp_path / "r.json")])
+    assert result.exit_code == 0, result.output
+    assert 0.5 < json.loads((tmp_path / "r.json").read_text())["tibki"]["auc"] <= 1.0
+    keys = scored_octomap(tree).keys[::5000]
+    truth = octomap_truth(tmp_path / "truth.bt", keys, 0.1)
+    loaded = pyoctomap.OcTree(0.1)
+    loaded.readBinary(str(tmp_path / "truth.bt"))
+    expected = [1 if loaded.search((k + 0.5) * 0.1).getOccupancy() > 0.5 else 0 for k in keys]
+    np.testing.assert_array_equal(truth.state, expected)
+    result = runner.invoke(app, ["eval", str(demo_dir / "tibki.npz"), "--truth", str(tmp_path / "none.bt")])
+    assert result.exit_code == 2 and "none.bt" in result.output

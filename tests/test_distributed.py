@@ -143,3 +143,18 @@ def test_dask_options_are_checked(scan_folder, tmp_path):
     assert result.exit_code == 2 and "--tile-size must exceed 2·ell" in result.output
     result = runner.invoke(app, ["fuse", str(scan_folder), "-o", str(tmp_path), "--workers", "2", "--chunk-size", "0"])
     assert result.exit_code == 2 and "--chunk-size" in result.output
+
+
+def test_an_existing_cluster_by_scheduler_address(scan_folder, reference, cluster, tmp_path):
+    address = cluster.scheduler.address
+    result = runner.invoke(app, ["fuse", str(scan_folder), "-o", str(tmp_path), "--scheduler", address,
+                                 "--chunk-size", "4", "--max-range", "30", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert address in result.output
+    m = tibki.BKIMap.load(tmp_path / "map.npz")
+    try:
+        table = m.extract().sorted()
+    finally:
+        m.destroy()
+    np.testing.assert_array_equal(table.keys, reference[1].keys)
+    np.testing.assert_allclose(table.counts, reference[1].counts, rtol=1e-5, atol=1e-6)

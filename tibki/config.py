@@ -14,6 +14,7 @@ import yaml
 from .errors import ConfigError
 
 KERNELS = ("sparse", "counting")
+LAYOUTS = ("auto", "sparse", "dense")
 
 # Default extent at resolution 0.1 m; it scales with the resolution (same voxel count).
 DEFAULT_EXTENT_AT_0_1 = {2: (1024.0, 1024.0), 3: (1024.0, 1024.0, 64.0)}
@@ -44,6 +45,8 @@ class MapConfig:
             at 0.1 m, scaled with the resolution.
         map_center: centre of the extent in metres.
         keep_training: keep the down-sampled training points for continuous queries.
+        layout: "sparse" (pointer SNodes), "dense" (a dense window of `extent`, for backends
+            without pointer SNodes) or "auto": sparse on CPU and CUDA, dense elsewhere.
     """
 
     resolution: float = 0.1
@@ -67,6 +70,7 @@ class MapConfig:
     extent: Optional[list] = None
     map_center: Optional[list] = None
     keep_training: bool = False
+    layout: str = "auto"
 
     def __post_init__(self) -> None:
         self.validate()
@@ -99,6 +103,8 @@ class MapConfig:
             raise ConfigError(f"config field 'num_class' must be an integer ≥ 2, got {self.num_class!r}")
         if self.dim not in (2, 3) or isinstance(self.dim, bool):
             raise ConfigError(f"config field 'dim' must be 2 or 3, got {self.dim!r}")
+        if self.layout not in LAYOUTS:
+            raise ConfigError(f"config field 'layout' must be one of {LAYOUTS}, got {self.layout!r}")
         if self.kernel not in KERNELS:
             raise ConfigError(f"config field 'kernel' must be one of {KERNELS}, got {self.kernel!r}")
         if self.priors is not None:

@@ -13,7 +13,7 @@ from .kernels import continuous as continuous_kernels
 from .kernels import extract as extract_kernels
 from .kernels import scatter as scatter_kernels
 from .kernels.grid import acquire_grid, release_grid
-from .runtime import require_taichi
+from .runtime import pointer_snodes_supported, require_taichi
 from .scan_input import apply_pose, as_labels, as_origin, as_points
 from .training import ScanStats, TrainingBuilder, TrainingSet
 from .voxels import Posterior, VoxelTable
@@ -54,7 +54,13 @@ class BKIMap:
             raise ExtentError(f"extent {extent.tolist()} m at resolution {self.resolution} m needs voxel keys "
                               f"beyond int32; use a coarser resolution or a smaller extent")
         default_voxels = np.ceil(np.array(DEFAULT_EXTENT_AT_0_1[self.dim]) / 0.1).astype(np.int64)
-        self._grid = acquire_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32, at_least=default_voxels)
+        self.layout = cfg.layout if cfg.layout != "auto" else ("sparse" if pointer_snodes_supported() else "dense")
+        try:
+            self._grid = acquire_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32, at_least=default_voxels,
+                                      layout=self.layout)
+        except ValueError as exc:
+            raise ExtentError(f"{exc} (this backend has no pointer SNodes, so the map is a dense window)"
+                              if cfg.layout == "auto" else str(exc)) from None
         self._key_lo = self._grid.key_lo
         self._field_key_lo = self._grid.field_key_lo  # what kernels index the shared field with
         self.lo_m = self._key_lo * self.resolution
@@ -64,7 +70,7 @@ class BKIMap:
         self._priors = np.asarray(cfg.class_priors, np.float32)
         self._thresholds = (np.float32(cfg.free_thresh), np.float32(cfg.occupied_thresh),
                             np.float32(cfg.var_thresh))
-        self._builder = TrainingBuilder(cfg)
+        self._builder = TrainingBuilder(cfg, host_downsampling=self.layout == "dense")
         self._training = []  # kept (points, labels) when config.keep_training
         self._bins = None
         self.scans_inserted = 0
@@ -350,7 +356,8 @@ class BKIMap:
                                                   self._grid.index_hi))
         observed = self.num_observed()
         block_bytes = self._grid.leaf ** self.dim * self.num_class * 4
-        return {"layout": "pointer" + ">pointer" * (len(self._grid.levels) - 1) + ">dense", "leaf_block": self._grid.leaf, "dim": self.dim,
+        top = "pointer" + ">pointer" * (len(self._grid.levels) - 1) if self.layout == "sparse" else "dense"
+        return {"layout": top + ">dense", "leaf_block": self._grid.leaf, "dim": self.dim,
                 "num_class": self.num_class, "observed_voxels": observed, "active_blocks": blocks,
                 "block_bytes": blocks * block_bytes,
                 "bytes_per_observed_voxel": blocks * block_bytes / observed if observed else 0.0,

@@ -30,3 +30,9 @@ def init(arch: str = "cpu", threads: int = 0, **kwargs) -> None:
     if threads > 0:
         kwargs.setdefault("cpu_max_num_threads", threads)
     ti.init(arch=archs[arch], **kwargs)
+
+
+def pointer_snodes_supported() -> bool:
+    """Whether the initialised backend has pointer SNodes (CPU and CUDA; not Vulkan, Metal, OpenGL)."""
+    require_taichi()
+    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64, ti.cuda)

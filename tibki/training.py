@@ -57,11 +57,34 @@ def _cut_beams(ends: np.ndarray, origin: np.ndarray, max_range: float) -> np.nda
     return (origin + offsets * np.minimum(1.0, max_range / np.maximum(lengths, 1e-30))).astype(np.float32)
 
 
+def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labels: int):
+    """(centroids float32, majority labels) per cell floor(x · inv_ds) (float32 arithmetic, as the
+    kernels); sums in float64; ties go to the lowest label. The numpy twin of the scratch-grid passes."""
+    from .keys import fits, pack_keys
+
+    if len(points) == 0:
+        return np.empty((0, points.shape[1]), np.float32), np.empty(0, np.int32)
+    cells = np.floor(points * np.float32(inv_ds)).astype(np.int64)
+    if fits(cells):
+        _, inverse = np.unique(pack_keys(cells), return_inverse=True)
+    else:
+        _, inverse = np.unique(cells, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    count = int(inverse.max()) + 1
+    totals = np.bincount(inverse, minlength=count).astype(np.float64)
+    centroids = np.column_stack([np.bincount(inverse, weights=points[:, a].astype(np.float64), minlength=count)
+                                 for a in range(points.shape[1])]) / totals[:, None]
+    votes = np.bincount(inverse * num_labels + labels, minlength=count * num_labels).reshape(count, num_labels)
+    return centroids.astype(np.float32), votes.argmax(axis=1).astype(np.int32)
+
+
 class TrainingBuilder:
     """Turns scans into training sets; owns a scratch sparse grid at ds_resolution."""
 
-    def __init__(self, config):
+    def __init__(self, config, host_downsampling: bool = False):
         self.config = config
+        # without pointer SNodes (dense layout) cells are reduced in numpy, with the same arithmetic
+        self.host_downsampling = host_downsampling
         self.dim = config.dim
         self.ds = float(config.ds_resolution)
         self._grid: SparseGrid = None
@@ -83,8 +106,12 @@ class TrainingBuilder:
     def _scratch(self) -> SparseGrid:
         # Taken from the pool for one build() only, so every map of this geometry shares one tree.
         if self._grid is None:
-            # (with ds ≤ 0 the COUNT and WRITE passes never touch slots: any grid of this rank will do)
-            self._grid = acquire_grid(self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True)
+            if self.host_downsampling:  # the COUNT and WRITE passes never touch slots: a tiny dense stand-in
+                self._grid = acquire_grid(self.dim, (1,) * self.dim, np.zeros(self.dim, np.int32), 0, ti.i32,
+                                          layout="dense")
+            else:
+                # (with ds ≤ 0 the COUNT and WRITE passes never touch slots: any grid of this rank will do)
+                self._grid = acquire_grid(self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True)
         return self._grid
 
     def destroy(self) -> None:
@@ -135,6 +162,8 @@ class TrainingBuilder:
         """Centroid and majority label per ds_resolution cell."""
         points = np.ascontiguousarray(points, dtype=np.float32)
         labels = np.ascontiguousarray(labels, dtype=np.int32)
+        if self.host_downsampling:
+            return host_cell_centroids(points, labels, self._inv_ds, num_class)
         return self._reduce_cells(num_class, lambda mode, sums, label_counts: ds_kernels.visit_points(
             self._scratch().field, points, labels, mode, self._inv_ds, self._scratch().field_key_lo, sums,
             label_counts))
@@ -149,7 +178,7 @@ class TrainingBuilder:
         beam_args = (fr, np.float32(self.config.free_margin), np.float32(self.config.free_span), np.int32(hit_beams))
         no_offsets = np.zeros(1, np.int32)
         no_points = np.zeros((1, self.dim), np.float32)
-        if self.ds > 0:
+        if self.ds > 0 and not self.host_downsampling:
             centroids, _ = self._reduce_cells(1, lambda mode, sums, label_counts: ds_kernels.visit_free_samples(
                 self._scratch().field, beam_ends, origin, *beam_args, mode, self._inv_ds, self._scratch().field_key_lo, sums,
                 label_counts, no_offsets, no_points))
@@ -165,6 +194,8 @@ class TrainingBuilder:
         out = np.empty((int(counts.sum()), self.dim), np.float32)
         ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, *beam_args, ds_kernels.WRITE, np.float32(1),
                                       np.zeros(self.dim, np.int32), no_sums, no_counts, offsets, out)
+        if self.ds > 0:  # host down-sampling (dense layout)
+            return host_cell_centroids(out, np.zeros(len(out), np.int32), self._inv_ds, 1)[0]
         return out
 
     def _reduce_cells(self, num_labels: int, visit):
