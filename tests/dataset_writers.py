@@ -15,12 +15,14 @@ def room_scans(count=3, seed=0):
 
 
 def write_pcd_folder(folder, scans):
-    """scan_1.pcd … with identity-rotation viewpoints at each origin."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    for i, (points, origin) in enumerate(scans, 1):
-        write_pcd(folder / f"scan_{i}.pcd", points, (*origin, 1, 0, 0, 0))
-    return folder
+    """scan_1.pcd … of (points, origin) scans, with identity-rotation viewpoints at each origin."""
+    from tibki.readers import Scan
+    from tibki.sim import write_pcd_folder as write_scans
+
+    poses = [np.eye(4) for _ in scans]
+    for pose, (_, origin) in zip(poses, scans):
+        pose[:3, 3] = origin
+    return write_scans([Scan(points=p, pose=pose) for pose, (p, _) in zip(poses, scans)], folder)
 
 
 def write_carmen_log(path, records, compress=False):

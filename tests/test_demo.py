@@ -55,6 +55,13 @@ def test_eval_errors_name_the_problem(demo_dir, tmp_path):
     assert result.exit_code == 2 and "unknown world 'moon'" in result.output
 
 
+def test_demo_options_are_checked(tmp_path):
+    result = runner.invoke(app, ["demo", "--size", "huge", "-o", str(tmp_path)])
+    assert result.exit_code == 2 and "--size must be one of ['full', 'tiny'], got 'huge'" in result.output
+    result = runner.invoke(app, ["demo", "--size", "tiny", "--world", "moon", "-o", str(tmp_path)])
+    assert result.exit_code == 2 and "unknown world 'moon'" in result.output
+
+
 def test_semantic_kitti_point_protocol_by_hand(make_map, tmp_path):
     m = make_map(tibki.MapConfig(num_class=5, resolution=0.1, ell=0.2))
     m.insert_training(np.array([[1.05, 1.05, 1.05]] * 3, np.float32), np.array([2, 2, 2]))

@@ -110,6 +110,9 @@ def test_tiled_map_info_export_and_query_match_the_whole_map(scan_folder, refere
     np.testing.assert_allclose(answers[:, 0], expected.prob, atol=1e-5)
     np.testing.assert_array_equal(answers[:, 2], expected.observed.astype(int))
     assert answers[-1, 2] == 0  # a point in no tile is unobserved
+    (out / manifest["tiles"][0]["file"]).unlink()
+    result = runner.invoke(app, ["info", str(out)])
+    assert result.exit_code == 2 and manifest["tiles"][0]["file"] in result.output and "lacks tile files" in result.output
 
 
 def test_a_killed_worker_is_recomputed_and_nothing_counts_twice(scan_folder, reference, cluster):

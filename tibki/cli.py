@@ -94,7 +94,7 @@ def fuse(
     started = time.perf_counter()
     import tibki
     from tibki import pipeline
-    from tibki.exports import check_export, export_map
+    from tibki.exports import check_export
     from tibki.readers import detect_format, open_dataset
 
     exports = [e for e in export.split(",") if e]
@@ -173,14 +173,9 @@ def fuse(
     except tibki.TibkiError as exc:
         _fail(str(exc))
     bki_map.save(outdir / "map.npz")
-    cfg.save_yaml(outdir / "config.yaml")
-    written = [str(export_map(bki_map, e, outdir / f"map.{e}")) for e in exports]
-    summary = {"dataset": str(dataset), "format": fmt, "scans": len(indices),
-               **report.to_dict(), **pipeline.voxel_summary(bki_map),
-               "seconds_total": time.perf_counter() - started, "arch": arch, "threads": threads,
-               "map": str(outdir / "map.npz"), "exports": written}
-    summary["points_dropped"]["skipped_scans"] = len(report.skipped)
-    pipeline.write_json(outdir / "summary.json", summary)
+    summary = pipeline.write_run_outputs(outdir, bki_map, cfg, report, exports, outdir / "map.npz", started,
+                                         dataset=str(dataset), format=fmt, scans=len(indices), arch=arch,
+                                         threads=threads)
     pipeline.clear_checkpoint(outdir)
     bki_map.destroy()
     typer.echo(f"{report.scans_fused} scans, {report.points_in} points → {summary['voxels']} voxels "

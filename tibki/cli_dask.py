@@ -24,8 +24,8 @@ def fuse_with_dask(dataset, fmt, options, indices, cfg, outdir: Path, exports, w
     import tibki
     from tibki import pipeline
     from tibki.cli import _fail as fail
+    from tibki.cli import _start_taichi as start_taichi
     from tibki.distributed import DatasetSpec, TiledMap, fuse_on_dask, fuse_tiled_on_dask
-    from tibki.exports import export_map
 
     spec = DatasetSpec(str(Path(dataset).resolve()), fmt, {k: str(v) if isinstance(v, Path) else v
                                                           for k, v in options.items() if v is not None})
@@ -48,7 +48,7 @@ def fuse_with_dask(dataset, fmt, options, indices, cfg, outdir: Path, exports, w
                                           progress=(lambda n: bar.advance(n)) if bar else None)
             if bar:
                 bar.stop()
-            _start_local_taichi(threads)
+            start_taichi("cpu", threads)
             result_map = tibki.BKIMap(cfg)
             result_map.add_counts(counts.keys, counts.counts)
             result_map.scans_inserted, result_map.training_inserted = counts.scans, counts.training_points
@@ -60,26 +60,15 @@ def fuse_with_dask(dataset, fmt, options, indices, cfg, outdir: Path, exports, w
         if cluster is not None:
             cluster.close()
     seconds_cluster = time.perf_counter() - start
-    _start_local_taichi(threads)
-    cfg.save_yaml(outdir / "config.yaml")
-    written = [str(export_map(result_map, e, outdir / f"map.{e}")) for e in exports]
-    summary = {"dataset": str(dataset), "format": fmt, "scans": len(indices), **report.to_dict(),
-               **pipeline.voxel_summary(result_map), "seconds_total": time.perf_counter() - started,
-               "seconds_cluster": seconds_cluster, "dask": {"workers": workers, "scheduler": scheduler,
-                                                            "chunk_size": chunk_size, "tile_size": tile_size},
-               "map": str(outdir / ("manifest.json" if tile_size else "map.npz")), "exports": written}
-    summary["points_dropped"]["skipped_scans"] = len(report.skipped)
-    pipeline.write_json(outdir / "summary.json", summary)
+    start_taichi("cpu", threads)
+    dask_options = {"workers": workers, "scheduler": scheduler, "chunk_size": chunk_size, "tile_size": tile_size}
+    summary = pipeline.write_run_outputs(outdir, result_map, cfg, report, exports,
+                                         outdir / ("manifest.json" if tile_size else "map.npz"), started,
+                                         dataset=str(dataset), format=fmt, scans=len(indices),
+                                         seconds_cluster=seconds_cluster, dask=dask_options)
     result_map.destroy()
     typer.echo(f"{report.scans_fused} scans, {report.points_in} points → {summary['voxels']} voxels "
                f"{summary['voxels_by_state']} in {seconds_cluster:.2f} s on Dask; wrote {outdir}/")
-
-
-def _start_local_taichi(threads: int) -> None:
-    import tibki
-
-    if not tibki.taichi_initialized():
-        tibki.init("cpu", threads=threads)
 
 
 class _progress:

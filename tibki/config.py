@@ -178,12 +178,10 @@ class MapConfig:
         """Load from a YAML file of parameter names."""
         path = Path(path)
         try:
-            values = yaml.safe_load(path.read_text()) or {}
+            text = path.read_text()
         except FileNotFoundError:
             raise ConfigError(f"config file '{path}' does not exist") from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"config file '{path}' is not valid YAML: {exc}") from None
-        return cls.from_dict(values, source=f"config file '{path}'")
+        return cls.from_yaml_text(text, source=f"config file '{path}'")
 
     @classmethod
     def from_yaml_text(cls, text: str, source: str = "config") -> "MapConfig":

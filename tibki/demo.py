@@ -26,6 +26,7 @@ class DemoSize:
     azimuths: int = 1024
 
 
+SLICE_HEIGHT = 1.0  # metres: the horizontal slice of topdown.png and variance.png
 SIZES = {"full": DemoSize(), "tiny": DemoSize(scans=3, beams=12, azimuths=240)}
 
 
@@ -90,14 +91,15 @@ def run_demo(outdir, size: str = "full", world_name: str = "default", seed: int 
     resolution = configs["tibki"].resolution
     half = int(np.ceil(world.half_size / resolution))
     lo, hi = (-half, -half), (half, half)
-    truth = world_truth(world, by_name["tibki"].scored.keys, resolution)
-    truth_prob = np.where(truth.scored, truth.state.astype(np.float64), np.nan)
-    panels = [("truth", by_name["tibki"].scored.keys, truth_prob)]
+    keys = by_name["tibki"].scored.keys
+    in_slice = keys[keys[:, 2] == int(np.floor(SLICE_HEIGHT / resolution))]  # truth only where the figure shows it
+    truth = world_truth(world, in_slice, resolution)
+    panels = [("truth", in_slice, np.where(truth.scored, truth.state.astype(np.float64), np.nan))]
     panels += [(run.name, run.scored.keys, run.scored.prob) for run in runs if not run.name.endswith("semantic")]
-    slices_figure(panels, outdir / "topdown.png", resolution, 1.0, lo, hi, "occupancy probability", "RdYlGn_r")
+    slices_figure(panels, outdir / "topdown.png", resolution, SLICE_HEIGHT, lo, hi, "occupancy probability", "RdYlGn_r")
     slices_figure([(run.name, run.scored.keys, run.scored.var) for run in runs if run.scored.var is not None
                    and not run.name.endswith("semantic")],
-                  outdir / "variance.png", resolution, 1.0, lo, hi, "variance of p", "magma")
+                  outdir / "variance.png", resolution, SLICE_HEIGHT, lo, hi, "variance of p", "magma")
 
     summary = {"world": {"name": world.name, "seed": seed, "primitives": len(world.primitives)},
                "lidar": vars(lidar), "scans": len(scans), "points": points,

@@ -31,3 +31,15 @@ def unpack_keys(packed, dim: int = 3) -> np.ndarray:
     mask = (1 << bits) - 1
     axes = [(packed >> (bits * (dim - 1 - axis))) & mask for axis in range(dim)]
     return np.column_stack(axes) - (1 << (bits - 1))
+
+
+def row_groups(keys):
+    """(key tuple, row indices) for each distinct row of an integer array (M, d), rows in input order."""
+    keys = np.asarray(keys)
+    if len(keys) == 0:
+        return []
+    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(inverse, kind="stable")
+    bounds = np.searchsorted(inverse[order], np.arange(len(unique) + 1))
+    return [(tuple(key), order[bounds[i]:bounds[i + 1]]) for i, key in enumerate(unique.tolist())]

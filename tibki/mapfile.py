@@ -5,7 +5,6 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from .config import MapConfig
 from .errors import ConfigError, MapFileError
@@ -73,8 +72,8 @@ def read_map_file(path) -> dict:
     if version != FORMAT_VERSION:
         raise MapFileError(f"'{path}' is map format version {version}; this tibki reads version {FORMAT_VERSION}")
     try:
-        arrays["config"] = MapConfig.from_dict(yaml.safe_load(str(arrays["config"])), source=f"map file '{path}'")
-    except (ConfigError, yaml.YAMLError, TypeError) as exc:
+        arrays["config"] = MapConfig.from_yaml_text(str(arrays["config"]), source=f"map file '{path}'")
+    except (ConfigError, TypeError) as exc:
         raise MapFileError(f"'{path}' holds an invalid config: {exc}") from None
     cfg, keys, counts = arrays["config"], arrays["keys"], arrays["counts"]
     if keys.ndim != 2 or keys.shape[1] != cfg.dim or counts.shape != (len(keys), cfg.num_class):

@@ -77,18 +77,21 @@ def warm_up(config: MapConfig) -> None:
 
 
 def fuse_scans(bki_map: BKIMap, reader, indices, report: FuseReport, on_error: str = "raise",
-               progress: Optional[Callable] = None, checkpoint: Optional[Callable] = None) -> FuseReport:
+               progress: Optional[Callable] = None, checkpoint: Optional[Callable] = None,
+               use: Optional[Callable] = None) -> FuseReport:
     """Fuse reader[i] for i in indices into bki_map, counting into report.
 
     on_error "skip" records a scan that cannot be read or inserted and goes on; "raise"
     re-raises. progress(i, stats) is called after each scan; checkpoint(position) after each
-    scan too, where position is how many of `indices` are done.
+    scan too, where position is how many of `indices` are done. use(scan) → ScanStats replaces
+    the insertion (e.g. to collect training sets instead).
     """
+    use = use or (lambda scan: scan.insert_into(bki_map, out_of_extent="drop"))
     for position, index in enumerate(indices):
         try:
             scan = reader[index]
             start = time.perf_counter()
-            stats = scan.insert_into(bki_map, out_of_extent="drop")
+            stats = use(scan)
             report.seconds_fuse += time.perf_counter() - start
         except (TibkiError, OSError, ValueError) as exc:
             if on_error != "skip":
@@ -114,6 +117,23 @@ def voxel_summary(bki_map: BKIMap) -> dict:
         occupied = table.state == 1
         summary["occupied_voxels_by_class"] = np.bincount(table.label[occupied],
                                                           minlength=bki_map.num_class).tolist()
+    return summary
+
+
+def write_run_outputs(outdir: Path, bki_map, config: MapConfig, report: FuseReport, exports, map_path,
+                      started: float, **summary_fields) -> dict:
+    """config.yaml, the exports and summary.json of a finished fusion run in outdir; returns the summary.
+
+    summary_fields (dataset, format, scans, …) lead the summary; the report's counts, the map's
+    voxel counts and seconds_total (since `started`, a perf_counter reading, exports included) follow."""
+    from .exports import export_map
+
+    config.save_yaml(outdir / "config.yaml")
+    written = [str(export_map(bki_map, e, outdir / f"map.{e}")) for e in exports]
+    summary = {**summary_fields, **report.to_dict(), **voxel_summary(bki_map),
+               "seconds_total": time.perf_counter() - started, "map": str(map_path), "exports": written}
+    summary["points_dropped"]["skipped_scans"] = len(report.skipped)
+    write_json(outdir / "summary.json", summary)
     return summary
 
 

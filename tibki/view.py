@@ -129,6 +129,6 @@ class MapView:
             t = t_max[axis]
             key[axis] += step[axis]
             t_max[axis] += t_delta[axis]
-        if free_length < 0.0:
-            free_length = ti.min(distance, max_distance)
+        if free_length < 0.0:  # every voxel before the hit (or max_distance) was free
+            free_length = distance
         return ti.Vector([hit, distance, free_length])

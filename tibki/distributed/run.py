@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 from ..mapfile import atomic_write
+from ..pipeline import FuseReport
 from . import tasks
 from .tasks import DatasetSpec
 
@@ -63,16 +64,14 @@ def fuse_tiled_on_dask(client, spec: DatasetSpec, indices, config, outdir, tile_
         raise ValueError(f"tile size {tile_size_m} m must exceed 2·ell = {2 * config.ell} m")
     chunks = [client.submit(tasks.training_chunk, spec, chunk, config, tile_voxels, on_error, "cpu",
                             threads_per_task, retries=retries, pure=False) for chunk in chunks_of(indices, chunk_size)]
-    touched = client.gather([client.submit(_tiles_of_result, c, retries=retries) for c in chunks])
-    reports = client.gather([client.submit(_report_of_result, c, retries=retries) for c in chunks])
-    report = reports[0]
-    for other in reports[1:]:
-        report = report.combine(other)
-    all_tiles = sorted({tuple(t) for tiles in touched for t in tiles})
+    touched = [{tuple(t) for t in tiles} for tiles in
+               client.gather([client.submit(tasks.tiles_of, c, retries=retries) for c in chunks])]
+    report = functools.reduce(FuseReport.combine, client.gather(
+        [client.submit(tasks.report_of, c, retries=retries) for c in chunks]))
     entries = []
-    for tile in all_tiles:
+    for tile in sorted(set().union(*touched)):
         parts = [client.submit(tasks.bucket_of, c, tile, retries=retries) for c, tiles in zip(chunks, touched)
-                 if tile in {tuple(t) for t in tiles}]
+                 if tile in tiles]
         name = "tiles/tile_" + "_".join(str(v) for v in tile) + ".npz"
         entries.append((name, client.submit(tasks.fuse_tile, tile, config, tile_voxels, str(outdir / name),
                                             report.scans_fused, *parts, threads=threads_per_task,
@@ -84,11 +83,3 @@ def fuse_tiled_on_dask(client, spec: DatasetSpec, indices, config, outdir, tile_
     text = json.dumps(manifest, indent=1).encode()
     atomic_write(outdir / MANIFEST, lambda handle: handle.write(text))
     return manifest
-
-
-def _tiles_of_result(result):
-    return tasks.tiles_of(result[0])
-
-
-def _report_of_result(result):
-    return result[1]

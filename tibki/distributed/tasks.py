@@ -1,9 +1,11 @@
 """What Dask workers run. Pure functions of their arguments: a retried task recomputes the same
 result, and only results of finished tasks are ever merged, so nothing is counted twice."""
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..keys import row_groups
 from .counts import SparseCounts
 
 
@@ -50,6 +52,7 @@ def merge_partials(config, *partials, arch: str = "cpu", threads: int = 0):
     (a parallel scatter, then extraction; several times faster than numpy's sort-based sum of
     merge_counts), reports combined."""
     from ..map import BKIMap
+    from ..pipeline import FuseReport
 
     ensure_taichi(arch, threads)
     bki_map = BKIMap(config)
@@ -61,10 +64,7 @@ def merge_partials(config, *partials, arch: str = "cpu", threads: int = 0):
         bki_map.destroy()
     merged.scans = sum(c.scans for c, _ in partials)
     merged.training_points = sum(c.training_points for c, _ in partials)
-    report = partials[0][1]
-    for _, other in partials[1:]:
-        report = report.combine(other)
-    return merged, report
+    return merged, functools.reduce(FuseReport.combine, [r for _, r in partials])
 
 
 # --- spatial tiling ------------------------------------------------------------------
@@ -79,29 +79,21 @@ def training_chunk(spec: DatasetSpec, indices, config, tile_voxels, on_error: st
 
     A point goes to every tile whose voxels lie within ℓ of it, so each tile gets all the mass it
     receives."""
-    from ..errors import TibkiError
     from ..map import BKIMap
-    from ..pipeline import FuseReport
+    from ..pipeline import FuseReport, fuse_scans
 
     ensure_taichi(arch, threads)
-    reader, report = spec.open(), FuseReport()
     points, labels = [], []
     bki_map = BKIMap(config)
+
+    def collect(scan):
+        training = bki_map.training_from_scan(**scan.map_arguments(bki_map), out_of_extent="drop")
+        points.append(training.points)
+        labels.append(training.labels)
+        return training.stats
+
     try:
-        for index in indices:
-            try:
-                scan = reader[index]
-                frame = {"origin": scan.origin} if scan.world_frame else {"pose": scan.pose}
-                training = bki_map.training_from_scan(scan.points, labels=scan.labels if config.num_class > 2 else None,
-                                                      free_beams=scan.free_beams, out_of_extent="drop", **frame)
-            except (TibkiError, OSError, ValueError) as exc:
-                if on_error != "skip":
-                    raise
-                report.skipped.append({"scan": int(index), "source": reader.source_of(index), "error": str(exc)})
-                continue
-            report.add(training.stats)
-            points.append(training.points)
-            labels.append(training.labels)
+        report = fuse_scans(bki_map, spec.open(), list(indices), FuseReport(), on_error, use=collect)
     finally:
         bki_map.destroy()
     return bucket_by_tile(points, labels, config, tile_voxels), report
@@ -123,12 +115,8 @@ def bucket_by_tile(points, labels, config, tile_voxels) -> dict:
         pick = np.all(tiles <= hi, axis=1)
         if not pick.any():
             continue
-        unique, inverse = np.unique(tiles[pick], axis=0, return_inverse=True)
         chosen_points, chosen_labels = points[pick], labels[pick]
-        order = np.argsort(inverse.reshape(-1), kind="stable")
-        bounds = np.searchsorted(inverse.reshape(-1)[order], np.arange(len(unique) + 1))
-        for i, tile in enumerate(map(tuple, unique.tolist())):
-            rows = order[bounds[i]:bounds[i + 1]]
+        for tile, rows in row_groups(tiles[pick]):
             part = (chosen_points[rows], chosen_labels[rows])
             if tile in buckets:
                 part = (np.concatenate([buckets[tile][0], part[0]]), np.concatenate([buckets[tile][1], part[1]]))
@@ -136,9 +124,14 @@ def bucket_by_tile(points, labels, config, tile_voxels) -> dict:
     return buckets
 
 
-def tiles_of(buckets: dict) -> list:
-    """The tiles a training chunk touches."""
-    return sorted(buckets)
+def tiles_of(chunk_result) -> list:
+    """The tiles a training chunk's result touches."""
+    return sorted(chunk_result[0])
+
+
+def report_of(chunk_result):
+    """The FuseReport of a training chunk's result."""
+    return chunk_result[1]
 
 
 def bucket_of(chunk_result, tile):

@@ -6,6 +6,7 @@ import numpy as np
 
 from ..config import MapConfig
 from ..errors import MapFileError
+from ..keys import row_groups
 from ..voxels import Posterior, VoxelTable
 from .run import MANIFEST, TILED_FORMAT, TILED_VERSION
 from .tasks import tile_of_keys
@@ -83,8 +84,7 @@ class TiledMap:
         tile_index = tile_of_keys(np.floor(points / self.resolution), self.tile_voxels)
         by_tile = {tuple(t["tile"]): t for t in self.tiles}
         parts = []
-        for tile in map(tuple, np.unique(tile_index, axis=0).tolist()):
-            rows = np.flatnonzero(np.all(tile_index == tile, axis=1))
+        for tile, rows in row_groups(tile_index):
             entry = by_tile.get(tile)
             bki_map = self._load(entry) if entry else BKIMap(self.config)
             try:

@@ -32,19 +32,17 @@ def scored_bki(bki_map) -> Scored:
                   table.label.astype(np.int32), bki_map.num_class, table.var.astype(np.float64))
 
 
-def on_keys(scored: Scored, packed_keys):
-    """(the map's values at the given packed keys, mask of the keys it has); voxels it lacks get
-    prob 0.5, UNKNOWN, class 0."""
-    own = pack_keys(scored.keys)
-    order = np.argsort(own)
-    position = np.searchsorted(own[order], packed_keys)
-    position = np.minimum(position, max(len(own) - 1, 0))
-    found = own[order][position] == packed_keys if len(own) else np.zeros(len(packed_keys), bool)
-    index = order[position]
-    prob = np.where(found, scored.prob[index] if len(own) else 0.5, 0.5)
-    state = np.where(found, scored.state[index] if len(own) else UNKNOWN, UNKNOWN).astype(np.int8)
-    label = np.where(found, scored.label[index] if len(own) else 0, 0).astype(np.int32)
-    return Scored(unpack_keys(packed_keys), prob, state, label, scored.num_class), found
+def on_keys(scored: Scored, own_packed, packed_keys):
+    """(prob, state, label, found) of the map at the given packed keys (own_packed: its own keys,
+    packed); voxels it lacks get prob 0.5, UNKNOWN, class 0 and found False."""
+    n = len(packed_keys)
+    if len(own_packed) == 0:
+        return np.full(n, 0.5), np.full(n, UNKNOWN, np.int8), np.zeros(n, np.int32), np.zeros(n, bool)
+    order = np.argsort(own_packed)
+    index = order[np.minimum(np.searchsorted(own_packed[order], packed_keys), len(own_packed) - 1)]
+    found = own_packed[index] == packed_keys
+    return (np.where(found, scored.prob[index], 0.5), np.where(found, scored.state[index], UNKNOWN).astype(np.int8),
+            np.where(found, scored.label[index], 0).astype(np.int32), found)
 
 
 def compare_maps(maps: dict, truth_of, roc_points: int = 200) -> dict:
@@ -55,29 +53,30 @@ def compare_maps(maps: dict, truth_of, roc_points: int = 200) -> dict:
     occupied voxels, and for semantic maps per-class IoU and mIoU}}. auc_common is the AUC on
     the voxels every map observed: accuracy where all have evidence, apart from coverage.
     """
-    union = np.unique(np.concatenate([pack_keys(s.keys) for s in maps.values()]))
+    packed = {name: pack_keys(s.keys) for name, s in maps.items()}
+    union = np.unique(np.concatenate(list(packed.values())))
     truth = truth_of(unpack_keys(union))
     scored = truth.scored
     union, truth_state, truth_label = union[scored], truth.state[scored], truth.label[scored]
     occupied_truth = truth_state == OCCUPIED
     out = {"voxels": {"union": int(len(scored)), "scored": int(scored.sum()),
                       "occupied": int(occupied_truth.sum()), "free": int((~occupied_truth).sum())}}
-    placed = {name: on_keys(scored_map, union) for name, scored_map in maps.items()}
-    common = np.logical_and.reduce([found for _, found in placed.values()])
+    placed = {name: on_keys(scored_map, packed[name], union) for name, scored_map in maps.items()}
+    common = np.logical_and.reduce([found for *_, found in placed.values()])
     out["voxels"]["common"] = int(common.sum())
+    both = occupied_truth[common].any() and not occupied_truth[common].all()
     for name, scored_map in maps.items():
-        values = placed[name][0]
-        fpr, tpr, _ = roc_curve(values.prob, occupied_truth)
-        both = occupied_truth[common].any() and not occupied_truth[common].all()
+        prob, state, label, _ = placed[name]
+        fpr, tpr, _ = roc_curve(prob, occupied_truth)
         pick = np.unique(np.linspace(0, len(fpr) - 1, min(roc_points, len(fpr))).astype(int))
-        metrics = {"auc": roc_auc(values.prob, occupied_truth),
-                   "auc_common": roc_auc(values.prob[common], occupied_truth[common]) if both else float("nan"),
+        metrics = {"auc": roc_auc(prob, occupied_truth),
+                   "auc_common": roc_auc(prob[common], occupied_truth[common]) if both else float("nan"),
                    "roc": [fpr[pick].tolist(), tpr[pick].tolist()],
-                   **state_precision_recall(values.state, truth_state), "coverage": coverage(values.state),
+                   **state_precision_recall(state, truth_state), "coverage": coverage(state),
                    "observed_voxels": int(len(scored_map.keys)),
                    "occupied_voxels": int(np.sum(scored_map.state == OCCUPIED))}
         if scored_map.num_class > 2:
-            predicted = np.where(values.state == OCCUPIED, values.label, 0)
+            predicted = np.where(state == OCCUPIED, label, 0)
             # free (class 0) is a class of its own here: occupied predictions on free truth count against
             # their class; the mean runs over the surface classes
             iou = class_iou(predicted, np.where(occupied_truth, truth_label, 0), scored_map.num_class, ignore=(),

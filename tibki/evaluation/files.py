@@ -50,14 +50,8 @@ def _voxel_results(names, maps, truth_at) -> dict:
         raise TibkiError(f"voxel evaluation needs 3-D maps of one resolution; got "
                          f"{[(m.dim, m.resolution) for m in maps]}")
     resolution = resolutions.pop()
-    world_cache = {}
-
-    def truth_of(keys):
-        if "truth" not in world_cache:
-            world_cache["truth"] = truth_at(keys, resolution)
-        return world_cache["truth"]
-
-    return compare_maps({name: scored_bki(m) for name, m in zip(names, maps)}, truth_of)
+    return compare_maps({name: scored_bki(m) for name, m in zip(names, maps)},
+                        lambda keys: truth_at(keys, resolution))
 
 
 def point_protocol(maps: dict, points, labels, source: str = "labelled points") -> dict:

@@ -29,12 +29,16 @@ class Scan:
         dim = self.pose.shape[0] - 1
         return self.pose[:dim, dim].copy()
 
-    def insert_into(self, bki_map, **kwargs):
-        """Fuse this scan into a map; returns its ScanStats. An occupancy map (num_class 2) takes
-        every hit as occupied, whatever classes the scan's labels name."""
+    def map_arguments(self, bki_map) -> dict:
+        """The keyword arguments of bki_map.insert_scan / training_from_scan for this scan. An
+        occupancy map (num_class 2) takes every hit as occupied, whatever classes the labels name."""
         frame = {"origin": self.origin} if self.world_frame else {"pose": self.pose}
         labels = self.labels if bki_map.num_class > 2 else None
-        return bki_map.insert_scan(self.points, labels=labels, free_beams=self.free_beams, **frame, **kwargs)
+        return dict(points=self.points, labels=labels, free_beams=self.free_beams, **frame)
+
+    def insert_into(self, bki_map, **kwargs):
+        """Fuse this scan into a map; returns its ScanStats."""
+        return bki_map.insert_scan(**self.map_arguments(bki_map), **kwargs)
 
 
 class ScanReader:

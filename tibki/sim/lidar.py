@@ -10,6 +10,7 @@ import numpy as np
 
 from ..errors import TibkiError
 from ..readers.scan import Scan
+from ..synthetic import lidar_directions
 from .world import NUM_CLASSES
 
 
@@ -46,10 +47,7 @@ class Lidar:
 
     def directions(self) -> np.ndarray:
         """(beams·azimuths, 3) unit directions in the sensor frame."""
-        elevation = np.radians(np.linspace(self.fov_down, self.fov_up, self.beams))
-        azimuth = np.linspace(0.0, 2 * np.pi, self.azimuths, endpoint=False)
-        el, az = np.meshgrid(elevation, azimuth, indexing="ij")
-        return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1).reshape(-1, 3)
+        return lidar_directions(self.beams, self.azimuths, self.fov_up, self.fov_down)
 
 
 def simulate_scan(world, lidar: Lidar, pose, rng=None, index: int = 0) -> Scan:

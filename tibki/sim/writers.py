@@ -5,6 +5,7 @@ import numpy as np
 
 from ..mapfile import atomic_write
 from ..readers.poses import matrix_quaternion
+from ..scan_input import apply_pose
 
 
 def write_pcd(path, points, viewpoint, labels=None, encoding=None) -> None:
@@ -66,9 +67,8 @@ def write_kitti(scans, folder) -> Path:
 
 
 def _to_sensor(points, pose) -> np.ndarray:
-    inverse = np.linalg.inv(pose)
-    return np.asarray(points, np.float64) @ inverse[:3, :3].T + inverse[:3, 3]
+    return apply_pose(np.asarray(points), np.linalg.inv(pose), 3)[0]
 
 
 def _to_world(points, pose) -> np.ndarray:
-    return np.asarray(points, np.float64) @ np.asarray(pose)[:3, :3].T + np.asarray(pose)[:3, 3]
+    return apply_pose(np.asarray(points), pose, 3)[0]
