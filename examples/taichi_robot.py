@@ -69,7 +69,9 @@ def main(args=None) -> dict:
     world = sim.make_world("yard", seed=0)
     lidar = sim.Lidar(beams=opts.beams, azimuths=opts.azimuths, fov_up=10.0, fov_down=-15.0)
     simulation = Simulation(opts.particles, 180, world.half_size - 1.0)
-    bki_map = tibki.BKIMap(tibki.MapConfig(max_range=lidar.max_range))
+    # pool_blocks: where the backend has no pointer SNodes (Vulkan, Metal, OpenGL) the map is a pool of
+    # blocks that cannot grow while this view's kernels hold it; the yard needs ~9,000 (36 MB).
+    bki_map = tibki.BKIMap(tibki.MapConfig(max_range=lidar.max_range, pool_blocks=16384))
     view = bki_map.view()
     rng = np.random.default_rng(1)
     poses = sim.loop_trajectory(world, opts.steps, fraction=0.5)

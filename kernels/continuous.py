@@ -1,6 +1,6 @@
 """Continuous BKI: the posterior evaluated exactly at arbitrary test points.
 
-Training points are binned into cubes of side ℓ (sorted by packed cube key), so the
+Training points are binned into cubes of side ℓ (sorted by cube coordinates), so the
 points within ℓ of a test point lie in its cube and the 3^dim neighbours around it.
 """
 import taichi as ti
@@ -8,37 +8,46 @@ import taichi as ti
 from .posterior import FloatTable, IntTable, Priors, write_posterior
 from .sparse_kernel import sparse_kernel
 
-CUBE_BIAS = 1 << 20  # cube coordinates are packed in 21 bits per axis
+CUBE_BIAS = 1 << 20  # host-side packing of cube coordinates, 21 bits per axis, to sort them
 
 
 @ti.func
-def pack_cube(c):
-    """Pack an integer cube coordinate (2 or 3 axes) into one i64 key."""
-    key = ti.cast(0, ti.i64)
+def _cube_before(cubes: ti.template(), row, c) -> ti.i32:
+    """Whether cube row `row` of the sorted (n, dim) cube coordinates precedes cube c (lexicographic)."""
+    before = 0
+    decided = 0
     for a in ti.static(range(c.n)):
-        key = key * (2 * CUBE_BIAS) + ti.cast(c[a] + CUBE_BIAS, ti.i64)
-    return key
+        if decided == 0 and cubes[row, a] != c[a]:
+            decided = 1
+            before = 1 if cubes[row, a] < c[a] else 0
+    return before
 
 
 @ti.func
-def _find(sorted_keys: ti.template(), key):
-    """Index of key in the sorted key array, or −1."""
-    lo, hi = 0, sorted_keys.shape[0]
+def _find(cubes: ti.template(), c):
+    """Row of cube c in the sorted (n, dim) cube coordinates, or −1 (int32 only: OpenGL's GLSL
+    from Taichi 1.7.4 miscompiles 64-bit keys)."""
+    lo, hi = 0, cubes.shape[0]
     while lo < hi:
         mid = (lo + hi) // 2
-        if sorted_keys[mid] < key:
+        if _cube_before(cubes, mid, c):
             lo = mid + 1
         else:
             hi = mid
     found = -1
-    if lo < sorted_keys.shape[0] and sorted_keys[lo] == key:
-        found = lo
+    if lo < cubes.shape[0]:
+        same = True
+        for a in ti.static(range(c.n)):
+            if cubes[lo, a] != c[a]:
+                same = False
+        if same:
+            found = lo
     return found
 
 
 @ti.kernel
 def continuous_mass(queries: ti.types.ndarray(dtype=ti.f32, ndim=2),
-                    cube_keys: ti.types.ndarray(dtype=ti.i64, ndim=1),
+                    cubes: ti.types.ndarray(dtype=ti.i32, ndim=2),
                     cube_start: ti.types.ndarray(dtype=ti.i32, ndim=1),
                     points: ti.types.ndarray(dtype=ti.f32, ndim=2),
                     labels: ti.types.ndarray(dtype=ti.i32, ndim=1),
@@ -49,7 +58,7 @@ def continuous_mass(queries: ti.types.ndarray(dtype=ti.f32, ndim=2),
         x = ti.Vector([ti.cast(queries[q, a], ti.f64) for a in ti.static(range(dim))])
         home = ti.Vector([ti.cast(ti.floor(x[a] / ell), ti.i32) for a in ti.static(range(dim))])
         for off in ti.grouped(ti.ndrange(*([(-1, 2)] * dim))):
-            found = _find(cube_keys, pack_cube(home + off))
+            found = _find(cubes, home + off)
             if found >= 0:
                 for i in range(cube_start[found], cube_start[found + 1]):
                     d2 = ti.cast(0.0, ti.f64)

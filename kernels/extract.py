@@ -1,11 +1,14 @@
-"""Compaction of a sparse count grid into dense tables of its observed voxels.
+"""Compaction of a count grid into dense tables of its observed voxels.
 
-Parallel over active leaf blocks: a block counts its observed voxels, takes an
-output range with one atomic, and writes them. Row order varies between runs.
+Sparse grids: parallel over active leaf blocks; a block counts its observed voxels,
+takes an output range with one 64-bit atomic, and writes them (row order varies between
+runs). Grids of dense blocks (the dense and hashed layouts) number their blocks, so the
+host turns per-block counts into row offsets and no atomic is needed: OpenGL has no
+64-bit atomics, and the rows come out in block order.
 """
 import taichi as ti
 
-from .lookup import voxel_index
+from .lookup import stored_voxel, voxel_index
 from .posterior import FloatTable, IntTable, Priors, channel_index, write_posterior
 from .scatter import Keys
 
@@ -60,16 +63,33 @@ def count_blocks(blocks: ti.template(), leaf: ti.template(), lo: ti.i32, hi: ti.
     return total
 
 
-@ti.kernel
-def compact_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.template(), lo: ti.i32,
-                     hi: ti.i32, key_lo: Keys, priors: Priors, free_thresh: ti.f32, occupied_thresh: ti.f32,
-                     var_thresh: ti.f32, cursor: ti.types.ndarray(dtype=ti.i64, ndim=1),
-                     keys: ti.types.ndarray(dtype=ti.i32, ndim=2),
-                     raw: ti.types.ndarray(dtype=ti.f32, ndim=2), table_f: FloatTable,
-                     table_i: IntTable):
-    """Write key, raw counts and posterior of every observed voxel; cursor[0] must start at 0."""
-    dim = ti.static(len(counts.shape) - 1)
+@ti.func
+def _write_block_rows(m, counts: ti.template(), address: ti.template(), B, leaf: ti.template(), key_lo: ti.template(),
+                      priors: ti.template(), free_thresh, occupied_thresh, var_thresh, keys: ti.template(), raw: ti.template(),
+                      table_f: ti.template(), table_i: ti.template()):
+    """Write key, raw counts and posterior of the observed voxels of block B from row m on."""
+    dim = ti.static(len(counts.shape) - 1)  # B may have a trailing channel-block axis
     num_class = ti.static(counts.shape[dim])
+    for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+        I = _block_voxel(B, v, leaf)
+        if _voxel_mass(counts, I) > 0.0:
+            K = address.grid_index(I)
+            for a in ti.static(range(dim)):
+                keys[m, a] = K[a] + key_lo[a]
+            for c in range(num_class):
+                raw[m, c] = counts[channel_index(I, c)]
+            write_posterior(m, counts, I, 1.0, priors, free_thresh, occupied_thresh, var_thresh, table_f, table_i)
+            m += 1
+
+
+@ti.kernel
+def compact_observed(counts: ti.template(), address: ti.template(), blocks: ti.template(), leaf: ti.template(),
+                     lo: ti.i32, hi: ti.i32, key_lo: Keys, priors: Priors, free_thresh: ti.f32,
+                     occupied_thresh: ti.f32, var_thresh: ti.f32, cursor: ti.types.ndarray(dtype=ti.i64, ndim=1),
+                     keys: ti.types.ndarray(dtype=ti.i32, ndim=2), raw: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                     table_f: FloatTable, table_i: IntTable):
+    """Sparse grids: every observed voxel of the active blocks in the slot [lo, hi); cursor[0] must start at 0."""
+    dim = ti.static(len(counts.shape) - 1)
     for B in ti.grouped(blocks):
         n = 0
         if _in_slot(B, leaf, lo, hi):
@@ -78,20 +98,51 @@ def compact_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.temp
                     n += 1
         if n > 0:
             m = ti.atomic_add(cursor[0], ti.cast(n, ti.i64))
-            for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
-                I = _block_voxel(B, v, leaf)
-                if _voxel_mass(counts, I) > 0.0:
-                    for a in ti.static(range(dim)):
-                        keys[m, a] = I[a] + key_lo[a]
-                    for c in range(num_class):
-                        raw[m, c] = counts[channel_index(I, c)]
-                    write_posterior(m, counts, I, 1.0, priors, free_thresh, occupied_thresh, var_thresh,
-                                    table_f, table_i)
-                    m += 1
+            _write_block_rows(m, counts, address, B, leaf, key_lo, priors, free_thresh, occupied_thresh,
+                              var_thresh, keys, raw, table_f, table_i)
+
+
+@ti.func
+def _numbered_block(b, block_counts: ti.template(), dim: ti.template()):
+    """Block index of the b-th block of a dense grid of blocks (row-major over block_counts)."""
+    B = ti.Vector([0] * dim)
+    rest = b
+    for j in ti.static(range(dim)):
+        a = ti.static(dim - 1 - j)
+        B[a] = rest % block_counts[a]
+        rest //= block_counts[a]
+    return B
 
 
 @ti.kernel
-def query_voxels(counts: ti.template(), points: ti.types.ndarray(dtype=ti.f32, ndim=2),
+def count_numbered_blocks(counts: ti.template(), blocks: ti.i32, block_counts: Keys, leaf: ti.template(),
+                          observed: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+    """Dense blocks: observed[b] = observed voxels of block b, for b < blocks."""
+    dim = ti.static(len(counts.shape) - 1)
+    for b in range(blocks):
+        B = _numbered_block(b, block_counts, dim)
+        n = 0
+        for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+            if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
+                n += 1
+        observed[b] = n
+
+
+@ti.kernel
+def compact_numbered_blocks(counts: ti.template(), address: ti.template(), blocks: ti.i32, block_counts: Keys,
+                            leaf: ti.template(), offsets: ti.types.ndarray(dtype=ti.i32, ndim=1), key_lo: Keys,
+                            priors: Priors, free_thresh: ti.f32, occupied_thresh: ti.f32, var_thresh: ti.f32,
+                            keys: ti.types.ndarray(dtype=ti.i32, ndim=2), raw: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                            table_f: FloatTable, table_i: IntTable):
+    """Dense blocks: the observed voxels of block b from row offsets[b] on, for b < blocks."""
+    dim = ti.static(len(counts.shape) - 1)
+    for b in range(blocks):
+        _write_block_rows(offsets[b], counts, address, _numbered_block(b, block_counts, dim), leaf, key_lo, priors,
+                          free_thresh, occupied_thresh, var_thresh, keys, raw, table_f, table_i)
+
+
+@ti.kernel
+def query_voxels(counts: ti.template(), address: ti.template(), points: ti.types.ndarray(dtype=ti.f32, ndim=2),
                  inv_res: ti.f64, key_lo: Keys, bounds_lo: Keys, bounds_hi: Keys, priors: Priors, free_thresh: ti.f32,
                  occupied_thresh: ti.f32, var_thresh: ti.f32, table_f: FloatTable,
                  table_i: IntTable):
@@ -100,10 +151,6 @@ def query_voxels(counts: ti.template(), points: ti.types.ndarray(dtype=ti.f32, n
     for m in range(points.shape[0]):
         I, inside = voxel_index(ti.Vector([points[m, a] for a in ti.static(range(dim))]), inv_res, key_lo,
                                 bounds_lo, bounds_hi)
-        weight = 1.0
-        if not inside:
-            for a in ti.static(range(dim)):
-                I[a] = bounds_lo[a]
-            weight = 0.0
-        write_posterior(m, counts, I, weight, priors, free_thresh, occupied_thresh, var_thresh,
+        J, weight = stored_voxel(address, I, inside, bounds_lo)
+        write_posterior(m, counts, J, weight, priors, free_thresh, occupied_thresh, var_thresh,
                         table_f, table_i)

@@ -1,6 +1,8 @@
 """Sparse Taichi grids for maps: a top pointer, small pointer levels, dense leaf blocks.
 
 A grid is a scalar field indexed (voxel axes…, channel), built with a FieldsBuilder.
+Backends without pointer SNodes get a dense window of the extent ("dense"), or a pool of
+leaf blocks found through a hash table ("hashed", kernels/hashed.py).
 Several pointer levels keep the top-level pointer array small: one pointer level over
 a 1 km × 1 km × 64 m extent at 0.1 m costs 2 GB of RSS on finalize alone.
 
@@ -16,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
+from .address import DIRECT
+from .hashed import PACK_BITS, HashedBlocks
 from .posterior import channel_index
 
 # Node sizes matter too (measured): with 16-40 KB pointer or leaf nodes a process crashed after
@@ -66,7 +70,7 @@ class Arena:
         chan = (1,) if channels else ()
         builder = ti.FieldsBuilder()
         self.field = ti.field(dtype)
-        # dense: backends without pointer SNodes (Vulkan, Metal, OpenGL) get a dense window of blocks
+        # dense and hashed: backends without pointer SNodes (Vulkan, Metal, OpenGL) get dense blocks
         top = builder.pointer if layout == "sparse" else builder.dense
         levels = [top(axes, tuple(n // self.span for n in shape) + chan)]
         for b in branching:
@@ -77,7 +81,11 @@ class Arena:
         self.levels = tuple(levels)
         # voxels per cell of each pointer level along an axis, top first
         self.level_spans = tuple(self.leaf * int(np.prod(branching[j:])) for j in range(len(branching) + 1))
+        # the hashed layout's slot shape is its pool: capacity blocks along axis 0
+        self.table = HashedBlocks(builder, dim, shape[0] // self.leaf, self.leaf) if layout == "hashed" else None
         self.tree = builder.finalize()
+        if self.table is not None:
+            self.table.reset()
         self.free_slots = list(range(slots - 1, -1, -1))
         global _trees_built, _dense_trees_built
         if layout == "sparse":
@@ -88,15 +96,30 @@ class Arena:
     def fits(self, dim: int, channels: int, dtype, shape: tuple, layout: str = "sparse") -> bool:
         """Whether a free slot of this arena can hold a grid of this kind and shape."""
         kind = (self.dim, self.channels, self.dtype, self.leaf, self.layout)
-        return (bool(self.free_slots) and kind == (dim, channels, dtype, leaf_block(dim, channels), layout)
-                and all(have >= need for have, need in zip(self.slot_shape, shape))
+        if not self.free_slots or kind != (dim, channels, dtype, leaf_block(dim, channels), layout):
+            return False
+        if layout == "hashed":  # a pool of any capacity serves any extent
+            return True
+        return (all(have >= need for have, need in zip(self.slot_shape, shape))
                 and (layout == "sparse" or tuple(shape) == self.slot_shape))  # a dense window is exactly its size
 
     def destroy(self) -> None:
-        """Destroy the tree; every grid of this arena becomes invalid."""
+        """Destroy the tree; every grid of this arena becomes invalid. Metal and OpenGL cannot destroy
+        SNode trees (Taichi 1.7.4): there the tree is only dropped, and its memory stays allocated."""
         if self.tree is not None:
-            self.tree.destroy()
+            if trees_can_be_destroyed():
+                self.tree.destroy()
+            else:
+                _undestroyed_trees.append(self.tree)
             self.tree = None
+
+
+class PoolFullError(ValueError):
+    """A hashed pool would have to grow where it must not."""
+
+    def __init__(self, needed: int, capacity: int):
+        super().__init__(f"the hashed pool holds {capacity} blocks and would need {needed}")
+        self.needed, self.capacity = needed, capacity
 
 
 @dataclass
@@ -154,7 +177,9 @@ class SparseGrid:
 
     @property
     def index_hi(self) -> int:
-        """One past the last axis-0 field index of this grid's slot."""
+        """One past the last axis-0 field index of this grid's slot (of the pool's used blocks when hashed)."""
+        if self.arena.table is not None:
+            return self.index_lo + self.arena.table.used * self.leaf
         return self.index_lo + self.arena.slot_shape[0]
 
     @property
@@ -171,13 +196,56 @@ class SparseGrid:
         lo[0] = self.index_lo
         return lo, lo + np.asarray(self.shape, np.int32)
 
+    @property
+    def address(self):
+        """What kernels locate voxels with: the hashed grid's block table, or DIRECT (field index = grid index)."""
+        return self.arena.table if self.arena.table is not None else DIRECT
+
+    @property
+    def numbered_blocks(self):
+        """Dense and hashed layouts: (blocks in use, the arena's grid of blocks as int32 per axis); the
+        first are numbered row-major over the second. None for the sparse layout."""
+        if self.arena.layout == "sparse":
+            return None
+        block_counts = np.array([n // self.leaf for n in self.arena.slot_shape], np.int32)
+        used = self.arena.table.used if self.arena.table is not None else int(np.prod(block_counts))
+        return used, block_counts
+
+    def reserve(self, blocks: np.ndarray, may_grow: bool = True) -> None:
+        """Hashed layout: give these grid blocks (n, dim, unique) pool slots, growing the pool when full.
+
+        Growing builds a larger pool, copies the blocks and destroys the old one; kernels compiled
+        for the old pool's fields then no longer apply. Raises PoolFullError when the pool is full
+        and may_grow is False, and ValueError over dense_budget_bytes(); the grid is unchanged then.
+        """
+        table = self.arena.table
+        new = table.missing(blocks)
+        if len(new) == 0:
+            return
+        needed = table.used + len(new)
+        check_pool_budget(needed, self.leaf ** self.dim * max(self.channels, 1) * 4)
+        if needed > table.capacity and not may_grow:
+            raise PoolFullError(needed, table.capacity)
+        if needed > table.capacity:
+            old = self.arena
+            self.arena = _hashed_arena(self.dim, self.channels, old.dtype, needed, 2 * old.table.capacity)
+            copy_blocks(old.field, self.arena.field, old.table.used, self.leaf, self.channels)
+            self.arena.free_slots.pop()
+            self.arena.table.assign(np.concatenate([old.table.blocks, new]))
+            old.destroy()
+            _arenas.remove(old)
+            return
+        table.assign(new)
+
     def clear(self) -> None:
         """Deactivate this grid's blocks, deepest pointer level first; values read as 0 afterwards.
-        A dense grid (its arena's only slot) is zeroed instead."""
-        if self.arena.layout == "dense":
+        A dense or hashed grid (its arena's only slot) is zeroed instead, and a hashed grid's table emptied."""
+        if self.arena.layout in ("dense", "hashed"):
             # block by block: one launch over all voxels (field.fill) exceeds Vulkan dispatch limits
             zero_blocks(self.arena.field, tuple(n // self.leaf for n in self.arena.slot_shape), self.leaf,
                         self.arena.channels)
+            if self.arena.table is not None:
+                self.arena.table.reset()
             return
         with quiet_taichi_log():
             # Taichi's deactivate casts its own block indices and logs a warning when compiling.
@@ -206,6 +274,21 @@ def zero_blocks(field: ti.template(), block_counts: ti.template(), leaf: ti.temp
 
 
 @ti.kernel
+def copy_blocks(src: ti.template(), dst: ti.template(), blocks: ti.i32, leaf: ti.template(), channels: ti.template()):
+    """Copy the first `blocks` leaf blocks (along axis 0) of one pool into another of equal block shape."""
+    dim = ti.static(len(src.shape) - (1 if channels else 0))
+    for b in range(blocks):
+        for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
+            I = v
+            I[0] += b * leaf
+            if ti.static(channels == 0):
+                dst[I] = src[I]
+            else:
+                for c in range(channels):
+                    dst[channel_index(I, c)] = src[channel_index(I, c)]
+
+
+@ti.kernel
 def deactivate_levels(levels: ti.template(), spans: ti.template(), lo: ti.i32, hi: ti.i32):
     """Deactivate the cells of each pointer SNode in turn whose axis-0 voxel index is in [lo, hi)."""
     for j in ti.static(range(len(levels))):
@@ -222,6 +305,13 @@ MIN_ROUNDED_SIDE = {2: 16384, 3: 2048}
 _arenas = []
 _trees_built = 0
 _dense_trees_built = 0
+_undestroyed_trees = []  # kept referenced where the backend cannot destroy them
+
+
+def trees_can_be_destroyed() -> bool:
+    """Whether the backend frees SNode trees (LLVM backends and Vulkan; not Metal or OpenGL)."""
+    arch = ti.lang.impl.current_cfg().arch
+    return arch in (ti.x64, ti.arm64, ti.cuda, ti.vulkan) or arch.name in ("dx11", "dx12")
 
 
 def max_trees() -> int:
@@ -230,29 +320,67 @@ def max_trees() -> int:
 
 
 def dense_budget_bytes() -> int:
-    """Largest dense window a map may allocate (TIBKI_DENSE_BYTES, default 2 GiB)."""
+    """Largest dense window or hashed pool a map may allocate (TIBKI_DENSE_BYTES, default 2 GiB)."""
     return int(float(os.environ.get("TIBKI_DENSE_BYTES", str(2 * 1024 ** 3))))
 
 
+MAX_POOL_VOXELS = 2 ** 31 - 1  # voxels of a dense window or hashed pool (int32 row offsets)
+INITIAL_POOL_BLOCKS = 4096  # a hashed grid's first pool: 16 MiB for 3-D occupancy; it doubles as needed
+
+
+def check_pool_budget(blocks: int, block_bytes: int) -> None:
+    """Raise ValueError when `blocks` leaf blocks would exceed dense_budget_bytes()."""
+    if blocks * block_bytes > dense_budget_bytes():
+        raise ValueError(f"the map needs {blocks} blocks of {block_bytes} bytes "
+                         f"({blocks * block_bytes / 2 ** 30:.2f} GiB), over TIBKI_DENSE_BYTES = "
+                         f"{dense_budget_bytes() / 2 ** 30:.2f} GiB")
+
+
+def _hashed_arena(dim: int, channels: int, dtype, blocks: int, capacity: int = 0) -> Arena:
+    """A new one-slot hashed arena whose pool holds `blocks` leaf blocks: capacity (default
+    INITIAL_POOL_BLOCKS), doubled until they fit, within dense_budget_bytes()."""
+    leaf = leaf_block(dim, channels)
+    block_bytes = leaf ** dim * max(channels, 1) * 4
+    check_pool_budget(blocks, block_bytes)
+    most = MAX_POOL_VOXELS // leaf ** dim  # extraction numbers rows in int32
+    if blocks > most:
+        raise ValueError(f"the map needs {blocks} blocks, over the {most} of {leaf}^{dim} voxels one pool can number")
+    capacity = capacity or INITIAL_POOL_BLOCKS
+    while capacity < blocks:
+        capacity *= 2
+    capacity = max(blocks, 1, min(capacity, dense_budget_bytes() // block_bytes, most))
+    arena = Arena(dim, (capacity * leaf,) + (leaf,) * (dim - 1), channels, dtype, 1, "hashed")
+    _arenas.append(arena)
+    return arena
+
+
 def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
-                 at_least=None, layout: str = "sparse") -> SparseGrid:
+                 at_least=None, layout: str = "sparse", pool_blocks: int = 0) -> SparseGrid:
     """An empty grid covering extent_voxels voxels from key_lo: a free slot of a fitting arena.
 
     round_up builds arenas of power-of-two cubes, so that later, larger requests still fit;
-    at_least (voxels per axis) is the smallest slot shape of a newly built arena. layout
-    "dense" builds a dense window (one slot per arena) for backends without pointer SNodes.
+    at_least (voxels per axis) is the smallest slot shape of a newly built arena. For backends
+    without pointer SNodes, layout "dense" builds a dense window (one slot per arena) and
+    "hashed" a pool of at least pool_blocks blocks behind a hash table, unbounded (see SparseGrid.reserve).
     Raises RuntimeError instead of building more trees than max_trees(), and ValueError when a
     dense window would exceed dense_budget_bytes().
     """
     needed = voxels = grid_shape(dim, extent_voxels, leaf_block(dim, channels), layout)
     if layout == "dense":
         size = float(np.prod(needed, dtype=np.float64)) * max(channels, 1) * 4
-        if size > dense_budget_bytes():
+        if size > dense_budget_bytes() or np.prod(needed, dtype=np.float64) > MAX_POOL_VOXELS:
             raise ValueError(f"a dense grid of {list(needed)} voxels × {max(channels, 1)} values needs "
                              f"{size / 2 ** 30:.1f} GiB, over TIBKI_DENSE_BYTES = {dense_budget_bytes() / 2 ** 30:.1f} "
                              f"GiB: give the map a smaller extent (MapConfig.extent)")
         round_up, at_least = False, None
-    fitting = [a for a in _arenas if a.tree is not None and a.fits(dim, channels, dtype, needed, layout)]
+    if layout == "hashed":
+        leaf = leaf_block(dim, channels)
+        if max(needed) // leaf >= 2 ** PACK_BITS[dim]:
+            raise ValueError(f"a hashed grid of {list(needed)} voxels has over 2^{PACK_BITS[dim]} blocks along an "
+                             f"axis: give the map a smaller extent or a coarser resolution")
+        round_up, at_least = False, None
+    fitting = [a for a in _arenas if a.tree is not None and a.fits(dim, channels, dtype, needed, layout)
+               and (a.table is None or a.table.capacity >= pool_blocks)]
     if fitting:
         arena = min(fitting, key=lambda a: float(np.prod(a.slot_shape, dtype=np.float64)))
     else:
@@ -267,8 +395,11 @@ def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up
             needed = (side,) * dim
         if at_least is not None:  # build for the common size, so that later maps of it fit too
             needed = grid_shape(dim, np.maximum(needed, at_least), leaf_block(dim, channels))
-        arena = Arena(dim, needed, channels, dtype, SLOTS_PER_ARENA if layout == "sparse" else 1, layout)
-        _arenas.append(arena)
+        if layout == "hashed":
+            arena = _hashed_arena(dim, channels, dtype, pool_blocks)
+        else:
+            arena = Arena(dim, needed, channels, dtype, SLOTS_PER_ARENA if layout == "sparse" else 1, layout)
+            _arenas.append(arena)
     return SparseGrid(arena=arena, slot=arena.free_slots.pop(), key_lo=np.asarray(key_lo, dtype=np.int32),
                       voxels=voxels)
 

@@ -6,7 +6,7 @@ from .posterior import classify, voxel_posterior
 
 @ti.func
 def voxel_index(p, inv_res, key_lo: ti.template(), bounds_lo: ti.template(), bounds_hi: ti.template()):
-    """(field index of the voxel holding point p, whether it lies within [bounds_lo, bounds_hi)).
+    """(grid index of the voxel holding point p, whether it lies within [bounds_lo, bounds_hi)).
 
     The key is floor(p / resolution) computed in float64, as the host computes keys."""
     dim = ti.static(p.n)
@@ -20,15 +20,27 @@ def voxel_index(p, inv_res, key_lo: ti.template(), bounds_lo: ti.template(), bou
 
 
 @ti.func
-def index_posterior(counts: ti.template(), I, inside, bounds_lo: ti.template(), priors: ti.template(),
-                    free_thresh, occupied_thresh, var_thresh):
-    """(prob, var, state, label, observed) of the voxel at field index I; the prior when not inside."""
+def stored_voxel(address: ti.template(), I, inside, bounds_lo: ti.template()):
+    """(field index, weight) of the voxel at grid index I: weight 0 and a valid stand-in index
+    (bounds_lo) when it lies outside the grid or holds no storage, so that it reads as the prior."""
     dim = ti.static(I.n)
     J = I
-    weight = 1.0
-    if not inside:
+    weight = 0.0
+    if inside:
+        located, found = address.locate(I)
+        if found:
+            J = located
+            weight = 1.0
+    if weight == 0.0:
         for a in ti.static(range(dim)):
             J[a] = bounds_lo[a]
-        weight = 0.0
+    return J, weight
+
+
+@ti.func
+def index_posterior(counts: ti.template(), address: ti.template(), I, inside, bounds_lo: ti.template(),
+                    priors: ti.template(), free_thresh, occupied_thresh, var_thresh):
+    """(prob, var, state, label, observed) of the voxel at grid index I; the prior when not inside."""
+    J, weight = stored_voxel(address, I, inside, bounds_lo)
     prob, var, label, _, _, mass = voxel_posterior(counts, J, weight, priors)
     return prob, var, classify(prob, var, free_thresh, occupied_thresh, var_thresh), label, mass > 0.0

@@ -8,6 +8,7 @@ f32 precision far from the origin.
 """
 import taichi as ti
 
+from .address import deposit
 from .sparse_kernel import sparse_kernel_unit
 
 Points = ti.types.ndarray(dtype=ti.f32, ndim=2)  # (N, dim)
@@ -29,11 +30,11 @@ def _row_range(frac, radius):
 
 
 @ti.kernel
-def scatter_sparse(counts: ti.template(), points: Points, labels: Labels, key_lo: Keys,
+def scatter_sparse(counts: ti.template(), address: ti.template(), points: Points, labels: Labels, key_lo: Keys,
                    inv_res: ti.f64, ell_vox: ti.f32, sf2: ti.f32):
     """Add σ0·k(d) to channel labels[n] of every voxel whose centre is within ℓ of points[n].
 
-    ell_vox is ℓ in voxels (ℓ / resolution).
+    ell_vox is ℓ in voxels (ℓ / resolution); address locates a voxel's counts (kernels/address.py).
     """
     dim = ti.static(len(counts.shape) - 1)
     ell2 = ell_vox * ell_vox
@@ -61,7 +62,7 @@ def scatter_sparse(counts: ti.template(), points: Points, labels: Labels, key_lo
                         if d2 < ell2:
                             w = sf2 * sparse_kernel_unit(1.0 - ti.sqrt(d2) * inv_ell)
                             if w > 0.0:
-                                counts[ix + oi, iy + oj, c] += w
+                                deposit(counts, address, ti.Vector([ix + oi, iy + oj]), c, w)
                     else:
                         rz2 = ry2 - dy * dy
                         if rz2 > 0.0:
@@ -72,32 +73,30 @@ def scatter_sparse(counts: ti.template(), points: Points, labels: Labels, key_lo
                                 if d2 < ell2:
                                     w = sf2 * sparse_kernel_unit(1.0 - ti.sqrt(d2) * inv_ell)
                                     if w > 0.0:
-                                        counts[ix + oi, iy + oj, iz + ok, c] += w
+                                        deposit(counts, address, ti.Vector([ix + oi, iy + oj, iz + ok]), c, w)
 
 
 @ti.kernel
-def scatter_counting(counts: ti.template(), points: Points, labels: Labels, key_lo: Keys,
+def scatter_counting(counts: ti.template(), address: ti.template(), points: Points, labels: Labels, key_lo: Keys,
                      inv_res: ti.f64):
     """Counting sensor model: add 1 to channel labels[n] of the voxel that holds points[n]."""
     dim = ti.static(len(counts.shape) - 1)
     for n in range(points.shape[0]):
-        I = ti.Vector([0] * (dim + 1))
+        I = ti.Vector([0] * dim)
         for a in ti.static(range(dim)):
             I[a] = ti.cast(ti.floor(ti.cast(points[n, a], ti.f64) * inv_res), ti.i32) - key_lo[a]
-        I[dim] = labels[n]
-        counts[I] += 1.0
+        deposit(counts, address, I, labels[n], 1.0)
 
 
 @ti.kernel
-def add_voxel_counts(counts: ti.template(), keys: ti.types.ndarray(dtype=ti.i32, ndim=2),
+def add_voxel_counts(counts: ti.template(), address: ti.template(), keys: ti.types.ndarray(dtype=ti.i32, ndim=2),
                      values: ti.types.ndarray(dtype=ti.f32, ndim=2), key_lo: Keys):
     """Add values[m, c] to channel c of voxel keys[m] (merge and load); zero values activate nothing."""
     dim = ti.static(len(counts.shape) - 1)
     for m, c in ti.ndrange(keys.shape[0], values.shape[1]):
         v = values[m, c]
         if v != 0.0:
-            I = ti.Vector([0] * (dim + 1))
+            I = ti.Vector([0] * dim)
             for a in ti.static(range(dim)):
                 I[a] = keys[m, a] - key_lo[a]
-            I[dim] = c
-            counts[I] += v
+            deposit(counts, address, I, c, v)

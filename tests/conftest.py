@@ -10,7 +10,9 @@ REFERENCE = SHARED / "reference"
 
 
 def pytest_addoption(parser):
-    parser.addoption("--arch", default="cpu", help="Taichi backend for the test session: cpu, cuda, vulkan, …")
+    parser.addoption("--arch", default="cpu", help="Taichi backend for the test session: cpu, cuda, vulkan, opengl, "
+                                                   "metal (maps take the backend's layout, hashed where pointer "
+                                                   "SNodes are missing)")
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -89,5 +91,5 @@ def assert_counts_close(keys_a, counts_a, keys_b, counts_b, rtol=1e-4, atol=1e-6
 def pytest_terminal_summary(terminalreporter):
     from tibki.kernels.grid import _arenas, trees_built
 
-    kinds = ", ".join(f"{a.dim}-D×{a.channels} {a.dtype} {a.slot_shape}" for a in _arenas)
-    terminalreporter.write_line(f"tibki sparse trees built in this session: {trees_built()} ({kinds})")
+    kinds = ", ".join(f"{a.layout} {a.dim}-D×{a.channels} {a.dtype} {a.slot_shape}" for a in _arenas)
+    terminalreporter.write_line(f"tibki sparse trees built in this session: {trees_built()}; arenas alive: {kinds}")

@@ -1,6 +1,7 @@
-"""The same maps on every backend present: the dense layout (for backends without pointer SNodes)
-on the CPU, and Vulkan when a Vulkan device is there (in CI, Mesa's software lavapipe), each in its
-own process, against the sparse CPU map of this test session."""
+"""The same maps on every backend present: the layouts for backends without pointer SNodes (hashed,
+dense) on the CPU, and on Vulkan and OpenGL when they are there (in CI, Mesa's software drivers
+lavapipe and llvmpipe), each in its own process, against the sparse map of this test session."""
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,12 +11,15 @@ import pytest
 
 import tibki
 from tibki import sim
+from tibki.runtime import pointer_snodes_supported
 
 SCRIPT = Path(__file__).parent / "scripts" / "fuse_on_backend.py"
 
 
 @pytest.fixture(scope="module")
 def sparse_maps():
+    if not pointer_snodes_supported():
+        pytest.skip("the reference map needs pointer SNodes (a CPU or CUDA session)")
     world = sim.make_world("yard", seed=2)
     scans = sim.simulate(world, sim.Lidar(beams=8, azimuths=128, label_confusion=0.1), sim.loop_trajectory(world, 2))
     out = {}
@@ -33,17 +37,20 @@ def sparse_maps():
     return out
 
 
-@pytest.mark.parametrize("arch, layout", [("cpu", "dense"), ("vulkan", "auto")])
+@pytest.mark.parametrize("arch, layout", [("cpu", "hashed"), ("cpu", "dense"), ("vulkan", "auto"),
+                                          ("vulkan", "dense"), ("opengl", "auto")])
 def test_backend_and_layout_give_the_same_map(sparse_maps, tmp_path, arch, layout):
+    env = dict(os.environ)
+    env.setdefault("EGL_PLATFORM", "surfaceless")  # OpenGL without a display (Mesa's llvmpipe in CI)
     run = subprocess.run([sys.executable, str(SCRIPT), arch, layout, str(tmp_path / "m")], capture_output=True,
-                         text=True, timeout=300)
+                         text=True, timeout=300, env=env)
     assert run.returncode == 0, run.stdout + run.stderr
     started = next(line.split()[1] for line in run.stdout.splitlines() if line.startswith("started"))
     if started.lower() not in (arch, "x64" if arch == "cpu" else arch):
         pytest.skip(f"no {arch} device here (Taichi started {started})")
     for num_class, (table, post) in sparse_maps.items():
         other = np.load(tmp_path / f"m.{num_class}.npz")
-        assert str(other["layout"]).startswith("dense")   # the fallback layout, visible in stats()
+        assert str(other["layout"]).startswith("hashed" if layout == "auto" else layout)  # visible in stats()
         np.testing.assert_array_equal(other["keys"], table.keys)
         np.testing.assert_allclose(other["counts"], table.counts, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(other["prob"], post.prob, atol=1e-5)

@@ -22,8 +22,15 @@ def test_bench_suite_tiny(tmp_path):
 
 
 def test_bench_layout_tiny():
-    rows = load("bench_layout").main(["--tiny"])
-    assert [r["leaf"] for r in rows] == [4, 8] and all(r["training_points_per_s"] > 0 for r in rows)
+    from tibki.runtime import pointer_snodes_supported
+
+    result = load("bench_layout").main(["--tiny"])
+    sparse = pointer_snodes_supported()  # the leaf study and the sparse layout need pointer SNodes
+    assert [r["leaf"] for r in result["leaf"]] == ([4, 8] if sparse else [])
+    assert all(r["training_points_per_s"] > 0 for r in result["leaf"])
+    layouts = {r["layout"]: r for r in result["layouts"]}
+    assert set(layouts) == {"hashed", "dense"} | ({"sparse"} if sparse else set())
+    assert len({r["observed_voxels"] for r in layouts.values()}) == 1  # the same map in every layout
 
 
 def test_study_defaults_tiny(tmp_path):

@@ -30,7 +30,8 @@ def test_extent_scales_with_resolution():
     ("resolution", 0.0), ("resolution", -0.1), ("ell", 0.0), ("sf2", -1.0), ("free_resolution", 0.0),
     ("free_thresh", 0.0), ("free_thresh", 1.0), ("occupied_thresh", 1.5), ("num_class", 1),
     ("num_class", 2.5), ("dim", 4), ("kernel", "gaussian"), ("prior_A", 0.0), ("var_thresh", 0.0),
-    ("max_range", 0.0), ("resolution", float("nan")), ("priors", [1.0, 1.0, 1.0]),
+    ("max_range", 0.0), ("resolution", float("nan")), ("priors", [1.0, 1.0, 1.0]), ("pool_blocks", -1),
+    ("pool_blocks", 2.5), ("layout", "octree"),
 ])
 def test_out_of_range_values_name_the_field(field, value):
     with pytest.raises(ConfigError, match=field):

@@ -5,6 +5,7 @@ import taichi as ti
 
 import tibki
 from tibki import MapConfig
+from tibki.kernels.grid import trees_can_be_destroyed
 
 
 def wall_map(make_map):
@@ -63,7 +64,8 @@ def test_map_after_host_fields_and_view_lookups_equal_query(make_map, rng):
         np.testing.assert_array_equal(out[:, 3], expected.label)
     fill(3.0)
     assert host[5] == 15.0  # the host's fields are untouched by the maps
-    host_tree.destroy()
+    if trees_can_be_destroyed():  # not on Metal or OpenGL (Taichi 1.7.4)
+        host_tree.destroy()
 
 
 def test_raycast_hand_case_and_against_fine_sampling(make_map, rng):

@@ -7,6 +7,7 @@ import pytest
 import taichi as ti
 
 from tibki import BKIMap, MapConfig
+from tibki.runtime import pointer_snodes_supported
 
 
 def test_map_refuses_to_start_taichi_itself():
@@ -58,7 +59,8 @@ def test_stats_report_the_layout(make_map):
     m = make_map(MapConfig(ell=0.2))  # ℓ = 0.2 reaches the 3 × 3 × 3 voxels around the point
     m.insert_training([[0.05, 0.05, 0.05]], [1])
     stats = m.stats()
-    assert stats["layout"].startswith("pointer") and stats["observed_voxels"] == 27
+    expected = "pointer" if pointer_snodes_supported() else "hashed"  # the layout "auto" picks
+    assert stats["layout"].startswith(expected) and stats["observed_voxels"] == 27
     assert stats["active_blocks"] >= 1 and stats["bytes_per_observed_voxel"] > 0
 
 

@@ -10,8 +10,9 @@ from tibki.oracle import oracle_counts, sparse_kernel_np
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("num_class", [2, 5])
 @pytest.mark.parametrize("kernel", ["sparse", "counting"])
-def test_counts_match_oracle(make_map, rng, dim, num_class, kernel):
-    cfg = MapConfig(dim=dim, num_class=num_class, kernel=kernel, resolution=0.1, ell=0.25, sf2=1.7)
+@pytest.mark.parametrize("layout", ["auto", "hashed"])  # auto: the backend's own (sparse on CPU and CUDA)
+def test_counts_match_oracle(make_map, rng, dim, num_class, kernel, layout):
+    cfg = MapConfig(dim=dim, num_class=num_class, kernel=kernel, resolution=0.1, ell=0.25, sf2=1.7, layout=layout)
     m = make_map(cfg)
     points = (rng.random((3000, dim)) * 3.0 - 1.5).astype(np.float32)
     labels = rng.integers(0, num_class, len(points))

@@ -74,7 +74,7 @@ def fuse(
     kernel: Optional[str] = typer.Option(None, help="sparse or counting", rich_help_panel="Parameters"),
     scans: Optional[str] = typer.Option(None, help="range START:STOP of scans to fuse"),
     stride: int = typer.Option(1, help="fuse every n-th scan"),
-    arch: str = typer.Option("cpu", help="cpu, cuda, vulkan or metal"),
+    arch: str = typer.Option("cpu", help="cpu, cuda, vulkan, metal or opengl"),
     threads: int = typer.Option(0, help="CPU threads (0: all)"),
     export: str = typer.Option("", help="comma-separated exports: csv, ply, bt, ot, png"),
     checkpoint_every: int = typer.Option(0, help="save a checkpoint every N scans (0: never)"),

@@ -14,7 +14,7 @@ import yaml
 from .errors import ConfigError
 
 KERNELS = ("sparse", "counting")
-LAYOUTS = ("auto", "sparse", "dense")
+LAYOUTS = ("auto", "sparse", "hashed", "dense")
 
 # Default extent at resolution 0.1 m; it scales with the resolution (same voxel count).
 DEFAULT_EXTENT_AT_0_1 = {2: (1024.0, 1024.0), 3: (1024.0, 1024.0, 64.0)}
@@ -45,8 +45,11 @@ class MapConfig:
             at 0.1 m, scaled with the resolution.
         map_center: centre of the extent in metres.
         keep_training: keep the down-sampled training points for continuous queries.
-        layout: "sparse" (pointer SNodes), "dense" (a dense window of `extent`, for backends
-            without pointer SNodes) or "auto": sparse on CPU and CUDA, dense elsewhere.
+        layout: "sparse" (pointer SNodes, CPU and CUDA), for backends without pointer SNodes
+            "hashed" (leaf blocks in a pool behind a hash table; unbounded, like sparse) or "dense"
+            (a dense window of `extent`), or "auto": sparse on CPU and CUDA, hashed elsewhere.
+        pool_blocks: leaf blocks the hashed layout allocates at the start (0: 4096); the pool
+            doubles when full, except while a view() of the map exists (its kernels hold the fields).
     """
 
     resolution: float = 0.1
@@ -71,6 +74,7 @@ class MapConfig:
     map_center: Optional[list] = None
     keep_training: bool = False
     layout: str = "auto"
+    pool_blocks: int = 0
 
     def __post_init__(self) -> None:
         self.validate()
@@ -105,6 +109,8 @@ class MapConfig:
             raise ConfigError(f"config field 'dim' must be 2 or 3, got {self.dim!r}")
         if self.layout not in LAYOUTS:
             raise ConfigError(f"config field 'layout' must be one of {LAYOUTS}, got {self.layout!r}")
+        if not isinstance(self.pool_blocks, int) or isinstance(self.pool_blocks, bool) or self.pool_blocks < 0:
+            raise ConfigError(f"config field 'pool_blocks' must be an integer ≥ 0, got {self.pool_blocks!r}")
         if self.kernel not in KERNELS:
             raise ConfigError(f"config field 'kernel' must be one of {KERNELS}, got {self.kernel!r}")
         if self.priors is not None:

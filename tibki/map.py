@@ -4,6 +4,8 @@ Occupancy (num_class = 2: Beta) and semantic (Dirichlet over K classes, 0 = free
 2-D or 3-D, with the sparse kernel or the counting sensor model. The map owns its
 SNode trees (FieldsBuilder) and frees them on destroy().
 """
+import weakref
+
 import numpy as np
 import taichi as ti
 
@@ -12,7 +14,8 @@ from .errors import ExtentError, ScanError
 from .kernels import continuous as continuous_kernels
 from .kernels import extract as extract_kernels
 from .kernels import scatter as scatter_kernels
-from .kernels.grid import acquire_grid, release_grid
+from .kernels.grid import PoolFullError, acquire_grid, release_grid
+from .kernels.hashed import blocks_touched
 from .runtime import pointer_snodes_supported, require_taichi
 from .scan_input import apply_pose, as_labels, as_origin, as_points
 from .training import ScanStats, TrainingBuilder, TrainingSet
@@ -54,13 +57,12 @@ class BKIMap:
             raise ExtentError(f"extent {extent.tolist()} m at resolution {self.resolution} m needs voxel keys "
                               f"beyond int32; use a coarser resolution or a smaller extent")
         default_voxels = np.ceil(np.array(DEFAULT_EXTENT_AT_0_1[self.dim]) / 0.1).astype(np.int64)
-        self.layout = cfg.layout if cfg.layout != "auto" else ("sparse" if pointer_snodes_supported() else "dense")
+        self.layout = cfg.layout if cfg.layout != "auto" else ("sparse" if pointer_snodes_supported() else "hashed")
         try:
             self._grid = acquire_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32, at_least=default_voxels,
-                                      layout=self.layout)
+                                      layout=self.layout, pool_blocks=cfg.pool_blocks)
         except ValueError as exc:
-            raise ExtentError(f"{exc} (this backend has no pointer SNodes, so the map is a dense window)"
-                              if cfg.layout == "auto" else str(exc)) from None
+            raise ExtentError(str(exc)) from None
         self._key_lo = self._grid.key_lo
         self._field_key_lo = self._grid.field_key_lo  # what kernels index the shared field with
         self.lo_m = self._key_lo * self.resolution
@@ -70,9 +72,10 @@ class BKIMap:
         self._priors = np.asarray(cfg.class_priors, np.float32)
         self._thresholds = (np.float32(cfg.free_thresh), np.float32(cfg.occupied_thresh),
                             np.float32(cfg.var_thresh))
-        self._builder = TrainingBuilder(cfg, host_downsampling=self.layout == "dense")
+        self._builder = TrainingBuilder(cfg, host_downsampling=self.layout != "sparse")
         self._training = []  # kept (points, labels) when config.keep_training
         self._bins = None
+        self._views = weakref.WeakSet()  # a hashed pool must not move under their kernels
         self.scans_inserted = 0
         self.training_inserted = 0
 
@@ -96,8 +99,12 @@ class BKIMap:
 
     @property
     def counts(self) -> ti.Field:
-        """The scalar count field (shared by maps of this kind), indexed (voxel key − field_key_lo …, class)."""
+        """The scalar count field (shared by maps of this kind), indexed (voxel key − field_key_lo …, class).
+
+        The hashed layout has no such field (its blocks sit in a pool): read it through view()."""
         self._require_alive()
+        if self.layout == "hashed":
+            raise ValueError("a hashed-layout map has no field indexed by voxel key; use map.view() in kernels")
         return self._grid.field
 
     @property
@@ -115,7 +122,9 @@ class BKIMap:
         from .view import MapView
 
         self._require_alive()
-        return MapView(self)
+        view = MapView(self)
+        self._views.add(view)
+        return view
 
     def _require_alive(self):
         if self._grid is None:
@@ -213,36 +222,76 @@ class BKIMap:
         if len(points) == 0:
             return
         labels = np.ascontiguousarray(labels, dtype=np.int32)
-        if self.config.kernel == "sparse":
-            scatter_kernels.scatter_sparse(self._grid.field, points, labels, self._field_key_lo, self._inv_res,
-                                           np.float32(self.config.ell / self.resolution),
+        sparse = self.config.kernel == "sparse"
+        radius = self.config.ell / self.resolution if sparse else 0.0  # in voxels
+        self._reserve(lambda lo, leaf: blocks_touched(points, self._inv_res, lo, radius, leaf, self._grid.shape))
+        grid = self._grid
+        if sparse:
+            scatter_kernels.scatter_sparse(grid.field, grid.address, points, labels, self._field_key_lo,
+                                           self._inv_res, np.float32(self.config.ell / self.resolution),
                                            np.float32(self.config.sf2))
         else:
-            scatter_kernels.scatter_counting(self._grid.field, points, labels, self._field_key_lo, self._inv_res)
+            scatter_kernels.scatter_counting(grid.field, grid.address, points, labels, self._field_key_lo,
+                                             self._inv_res)
         if self.config.keep_training:
             self._training.append((points.copy(), labels.copy()))
             self._bins = None
         self.training_inserted += len(points)
 
+    def _reserve(self, blocks_of) -> None:
+        """Hashed layout: storage for the blocks blocks_of(key_lo, leaf) names, before a kernel writes them."""
+        if self.layout == "hashed":
+            try:
+                self._grid.reserve(blocks_of(self._key_lo.astype(np.int64), self._grid.leaf),
+                                   may_grow=not any(v.alive for v in self._views))
+            except PoolFullError as exc:
+                raise ExtentError(f"{exc}, and a view() of this map exists: growing the pool would move the "
+                                  f"map's fields under kernels compiled against the view. Create the map with "
+                                  f"MapConfig(pool_blocks=…) of at least {exc.needed}, or drop its views "
+                                  f"first") from None
+            except ValueError as exc:
+                raise ExtentError(f"{exc}: raise TIBKI_DENSE_BYTES or map less at once") from None
+
     # --- output --------------------------------------------------------------------
     def num_observed(self) -> int:
         """Number of voxels that received kernel mass."""
         self._require_alive()
+        if self._grid.numbered_blocks is not None:
+            return int(self._observed_per_block().sum())
         return int(extract_kernels.count_observed(self._grid.field, self._grid.blocks, self._grid.leaf,
                                                    self._grid.index_lo, self._grid.index_hi))
+
+    def _observed_per_block(self) -> np.ndarray:
+        """Dense and hashed layouts: observed voxels of each numbered block."""
+        blocks, block_counts = self._grid.numbered_blocks
+        observed = np.zeros(max(blocks, 1), np.int32)
+        if blocks:
+            extract_kernels.count_numbered_blocks(self._grid.field, blocks, block_counts, self._grid.leaf, observed)
+        return observed[:blocks]
 
     def extract(self) -> VoxelTable:
         """Every observed voxel: keys, centres, counts, α, probability, variance, state, class."""
         self._require_alive()
-        count = self.num_observed()
+        grid = self._grid
+        per_block = self._observed_per_block() if grid.numbered_blocks is not None else None
+        count = int(per_block.sum()) if per_block is not None else self.num_observed()
         keys = np.empty((count, self.dim), np.int32)
         counts = np.empty((count, self.num_class), np.float32)
         table_f, table_i = np.empty((count, 4), np.float32), np.empty((count, 3), np.int32)
-        if count:
+        posterior_args = (self._priors, *self._thresholds)
+        if count and per_block is not None:
+            # row offsets per block: no atomics (OpenGL has no 64-bit ones); a pool holds < 2^31 voxels
+            offsets = np.zeros(len(per_block), np.int64)
+            np.cumsum(per_block[:-1], out=offsets[1:])
+            blocks, block_counts = grid.numbered_blocks
+            extract_kernels.compact_numbered_blocks(grid.field, grid.address, blocks, block_counts, grid.leaf,
+                                                    offsets.astype(np.int32), self._field_key_lo,
+                                                    *posterior_args, keys, counts, table_f, table_i)
+        elif count:
             cursor = np.zeros(1, np.int64)
-            extract_kernels.compact_observed(self._grid.field, self._grid.blocks, self._grid.leaf, self._grid.index_lo,
-                                             self._grid.index_hi, self._field_key_lo,
-                                             self._priors, *self._thresholds, cursor, keys, counts, table_f, table_i)
+            extract_kernels.compact_observed(grid.field, grid.address, grid.blocks, grid.leaf, grid.index_lo,
+                                             grid.index_hi, self._field_key_lo, *posterior_args, cursor,
+                                             keys, counts, table_f, table_i)
         return VoxelTable(keys=keys, counts=counts, posterior=Posterior.from_tables(table_f, table_i),
                           resolution=self.resolution, priors=self._priors)
 
@@ -251,7 +300,7 @@ class BKIMap:
         self._require_alive()
         points = np.ascontiguousarray(as_points(points, self.dim, "query points"), dtype=np.float32)
         table_f, table_i = np.empty((len(points), 4), np.float32), np.empty((len(points), 3), np.int32)
-        extract_kernels.query_voxels(self._grid.field, points, self._inv_res, self._field_key_lo,
+        extract_kernels.query_voxels(self._grid.field, self._grid.address, points, self._inv_res, self._field_key_lo,
                                      *self._grid.index_bounds, self._priors,
                                      *self._thresholds, table_f, table_i)
         return Posterior.from_tables(table_f, table_i)
@@ -294,9 +343,11 @@ class BKIMap:
             for a in range(self.dim):
                 key = key * (2 * continuous_kernels.CUBE_BIAS) + (cubes[:, a] + continuous_kernels.CUBE_BIAS)
             order = np.argsort(key, kind="stable")
-            unique, start = np.unique(key[order], return_index=True)
+            _, start = np.unique(key[order], return_index=True)
             cube_start = np.append(start, len(points)).astype(np.int32)
-            self._bins = (unique, cube_start, np.ascontiguousarray(points[order]),
+            # the packed keys sort the cubes lexicographically by coordinate, as the kernel searches them
+            cube_coords = np.ascontiguousarray(cubes[order][start], dtype=np.int32)
+            self._bins = (cube_coords, cube_start, np.ascontiguousarray(points[order]),
                           np.ascontiguousarray(labels[order]))
         return self._bins
 
@@ -335,7 +386,8 @@ class BKIMap:
         if len(keys) and (np.any(keys < self._key_lo) or np.any(keys >= hi)):
             raise ExtentError(f"voxel keys outside this map's key range {self._key_lo.tolist()} … {(hi - 1).tolist()}")
         if len(keys):
-            scatter_kernels.add_voxel_counts(self._grid.field, keys, counts, self._field_key_lo)
+            self._reserve(lambda lo, leaf: np.unique((keys[np.any(counts != 0, axis=1)] - lo) // leaf, axis=0))
+            scatter_kernels.add_voxel_counts(self._grid.field, self._grid.address, keys, counts, self._field_key_lo)
 
     # --- files ----------------------------------------------------------------------
     def save(self, path) -> None:
@@ -352,11 +404,14 @@ class BKIMap:
     def stats(self) -> dict:
         """Layout and size: observed voxels, active blocks and the bytes they hold."""
         self._require_alive()
-        blocks = int(extract_kernels.count_blocks(self._grid.blocks, self._grid.leaf, self._grid.index_lo,
-                                                  self._grid.index_hi))
+        if self._grid.numbered_blocks is not None:
+            blocks = self._grid.numbered_blocks[0]
+        else:
+            blocks = int(extract_kernels.count_blocks(self._grid.blocks, self._grid.leaf, self._grid.index_lo,
+                                                      self._grid.index_hi))
         observed = self.num_observed()
         block_bytes = self._grid.leaf ** self.dim * self.num_class * 4
-        top = "pointer" + ">pointer" * (len(self._grid.levels) - 1) if self.layout == "sparse" else "dense"
+        top = "pointer" + ">pointer" * (len(self._grid.levels) - 1) if self.layout == "sparse" else self.layout
         return {"layout": top + ">dense", "leaf_block": self._grid.leaf, "dim": self.dim,
                 "num_class": self.num_class, "observed_voxels": observed, "active_blocks": blocks,
                 "block_bytes": blocks * block_bytes,

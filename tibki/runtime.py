@@ -1,4 +1,6 @@
 """Taichi start-up: tibki never calls ti.init behind the host's back."""
+import os
+
 import taichi as ti
 
 
@@ -15,10 +17,11 @@ def require_taichi() -> None:
 
 
 def init(arch: str = "cpu", threads: int = 0, **kwargs) -> None:
-    """Convenience for scripts: ti.init on `arch` ('cpu', 'cuda', 'vulkan', 'metal', 'gpu').
+    """Convenience for scripts: ti.init on `arch` ('cpu', 'cuda', 'vulkan', 'metal', 'opengl', 'gpu').
 
     Refuses to run a second time in a process, since a second ti.init invalidates every
-    existing field. threads > 0 limits the CPU backend's threads.
+    existing field. threads > 0 limits the CPU backend's threads. OpenGL without a display gets
+    EGL_PLATFORM=surfaceless (Mesa's EGL segfaults in Taichi's start-up otherwise).
     """
     if taichi_initialized():
         raise RuntimeError("Taichi is already initialised; a second ti.init would invalidate "
@@ -29,6 +32,8 @@ def init(arch: str = "cpu", threads: int = 0, **kwargs) -> None:
         raise ValueError(f"unknown arch {arch!r}; choose one of {sorted(archs)}")
     if threads > 0:
         kwargs.setdefault("cpu_max_num_threads", threads)
+    if arch == "opengl" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ.setdefault("EGL_PLATFORM", "surfaceless")  # Mesa's EGL without a display; else a crash
     ti.init(arch=archs[arch], **kwargs)
 
 

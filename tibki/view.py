@@ -34,6 +34,7 @@ class MapView:
         grid = bki_map._grid
         cfg = bki_map.config
         self.counts = grid.field
+        self.address = grid.address
         self.dim = bki_map.dim
         self.resolution = float(bki_map.resolution)
         self.inv_resolution = 1.0 / self.resolution
@@ -54,7 +55,7 @@ class MapView:
     def posterior(self, p):
         """(occupancy probability, its variance, state, class, observed) of the voxel holding p."""
         I, inside = voxel_index(p, self.inv_resolution, self.field_key_lo, self.bounds_lo, self.bounds_hi)
-        return index_posterior(self.counts, I, inside, self.bounds_lo, self.priors, self.free_thresh,
+        return index_posterior(self.counts, self.address, I, inside, self.bounds_lo, self.priors, self.free_thresh,
                                self.occupied_thresh, self.var_thresh)
 
     @ti.func
