@@ -2,7 +2,8 @@
 
 Kernels compute a voxel's grid index I (key − the grid's key offset) and ask an address
 object where its counts are: `locate(I)` gives (field index, found) and `grid_index(J)`
-the way back. The sparse and dense layouts store voxel I at field index I (DIRECT); the
+the way back; `near(I_lo)` and `locate_near` do the same for the voxels of one ℓ-ball with a
+per-point cache. The sparse and dense layouts store voxel I at field index I (DIRECT); the
 hashed layout (kernels/hashed.py) keeps blocks in a pool and finds them in a hash table.
 """
 import taichi as ti
@@ -20,6 +21,16 @@ class DirectAddress:
         return I, True
 
     @ti.func
+    def near(self, I_lo):
+        """Nothing to cache: locate is free."""
+        return 0
+
+    @ti.func
+    def locate_near(self, near, I_lo, I):
+        """locate(I) (the cache of near() is for the hashed layout)."""
+        return I, True
+
+    @ti.func
     def grid_index(self, J):
         """Grid index of the voxel at field index J."""
         return J
@@ -32,5 +43,13 @@ DIRECT = DirectAddress()  # one object, so kernels compile once for all direct g
 def deposit(counts: ti.template(), address: ti.template(), I, c, w):
     """Add w to channel c of the voxel at grid index I (nothing when its block is not stored)."""
     J, found = address.locate(I)
+    if found:
+        counts[channel_index(J, c)] += w
+
+
+@ti.func
+def deposit_near(counts: ti.template(), address: ti.template(), near, I_lo, I, c, w):
+    """deposit() for a voxel at or above I_lo, through the cache address.near(I_lo) returned."""
+    J, found = address.locate_near(near, I_lo, I)
     if found:
         counts[channel_index(J, c)] += w

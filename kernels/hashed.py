@@ -32,6 +32,16 @@ def pack_blocks(blocks: np.ndarray) -> np.ndarray:
     return packed
 
 
+def unpack_blocks(packed: np.ndarray, dim: int) -> np.ndarray:
+    """The block coordinates (n, dim) int64 that pack_blocks packed."""
+    bits = PACK_BITS[dim]
+    out = np.empty((len(packed), dim), np.int64)
+    for a in range(dim - 1, -1, -1):
+        out[:, a] = packed & ((1 << bits) - 1)
+        packed = packed >> bits
+    return out
+
+
 def build_table(blocks: np.ndarray, size: int):
     """(keys (size, dim), slots (size,)) of a linear-probing table holding block i at slot i.
 
@@ -72,13 +82,17 @@ def blocks_touched(points: np.ndarray, inv_res: float, key_lo: np.ndarray, radiu
     hi_voxel = np.asarray(grid_voxels, np.int64) - 1
     lo = np.clip(np.floor(scaled - margin).astype(np.int64) - key_lo, 0, hi_voxel) // leaf
     hi = np.clip(np.floor(scaled + margin).astype(np.int64) - key_lo, 0, hi_voxel) // leaf
-    # many points share a block range: reduce before enumerating the blocks of each range
-    ranges = np.unique(np.concatenate([lo, hi - lo], axis=1), axis=0)
-    lo, extent = ranges[:, :dim], ranges[:, dim:]
+    # many points share a lowest block: reduce to one range per lowest block (the widest; a
+    # superset of the blocks needed), then enumerate the blocks of each range
+    packed = pack_blocks(lo)
+    order = np.argsort(packed, kind="stable")
+    first_lo, start = np.unique(packed[order], return_index=True)
+    extent = np.maximum.reduceat((hi - lo)[order], start, axis=0)
+    lo = unpack_blocks(first_lo, dim)
     offsets = np.stack(np.meshgrid(*[np.arange(int(extent[:, a].max()) + 1) for a in range(dim)],
                                    indexing="ij"), axis=-1).reshape(-1, dim)
-    blocks = [lo[np.all(extent >= o, axis=1)] + o for o in offsets]
-    return np.unique(np.concatenate(blocks), axis=0).astype(np.int32)
+    blocks = np.concatenate([lo[np.all(extent >= o, axis=1)] + o for o in offsets])
+    return unpack_blocks(np.unique(pack_blocks(blocks)), dim).astype(np.int32)
 
 
 @ti.data_oriented
@@ -131,10 +145,8 @@ class HashedBlocks:
         self.slot_block.from_numpy(slot_block)
 
     @ti.func
-    def locate(self, I):
-        """(pool index, found) of the voxel at grid index I (I ≥ 0); found is False when its block has no slot."""
-        leaf = ti.static(self.leaf)
-        block = I // leaf
+    def _slot_of_block(self, block):
+        """Pool slot of the block with these coordinates, or EMPTY (linear probing)."""
         h = 0
         for a in ti.static(range(self.dim)):
             h ^= block[a] * HASH_PRIMES[a]
@@ -154,9 +166,50 @@ class HashedBlocks:
                     slot = s
                     probing = False
                 h = (h + 1) & self.mask
-        J = I - block * leaf
-        J[0] += slot * leaf
+        return slot
+
+    @ti.func
+    def _pool_index(self, I, block, slot):
+        J = I - block * ti.static(self.leaf)
+        J[0] += slot * ti.static(self.leaf)
         return J, slot != EMPTY
+
+    @ti.func
+    def locate(self, I):
+        """(pool index, found) of the voxel at grid index I (I ≥ 0); found is False when its block has no slot."""
+        block = I // ti.static(self.leaf)
+        return self._pool_index(I, block, self._slot_of_block(block))
+
+    @ti.func
+    def near(self, I_lo):
+        """Slots of the 2^dim blocks from the block of grid index I_lo up: a cache for locate_near, so
+        that a training point probes the table 2^dim times, not once per voxel of its ℓ-ball."""
+        base = I_lo // ti.static(self.leaf)
+        slots = ti.Vector([EMPTY] * (2 ** self.dim))
+        for k in ti.static(range(2 ** self.dim)):
+            slots[k] = self._slot_of_block(base + ti.Vector([(k >> a) & 1 for a in range(self.dim)]))
+        return slots
+
+    @ti.func
+    def locate_near(self, slots, I_lo, I):
+        """locate(I) for a voxel at or above I_lo, through the slots near(I_lo) returned."""
+        leaf = ti.static(self.leaf)
+        block = I // leaf
+        offset = block - I_lo // leaf
+        k = 0
+        cached = True
+        for a in ti.static(range(self.dim)):
+            if offset[a] < 0 or offset[a] > 1:
+                cached = False
+            k += offset[a] << a
+        slot = EMPTY
+        if cached:
+            for j in ti.static(range(2 ** self.dim)):
+                if k == j:
+                    slot = slots[j]
+        else:  # an ℓ-ball wider than a leaf block
+            slot = self._slot_of_block(block)
+        return self._pool_index(I, block, slot)
 
     @ti.func
     def grid_index(self, J):

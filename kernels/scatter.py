@@ -8,7 +8,7 @@ f32 precision far from the origin.
 """
 import taichi as ti
 
-from .address import deposit
+from .address import deposit, deposit_near
 from .sparse_kernel import sparse_kernel_unit
 
 Points = ti.types.ndarray(dtype=ti.f32, ndim=2)  # (N, dim)
@@ -27,6 +27,12 @@ def _cell_and_fraction(x, inv_res):
 def _row_range(frac, radius):
     """Offsets o with |o + 0.5 − frac| ≤ radius, as [first, last]."""
     return ti.cast(ti.ceil(frac - 0.5 - radius), ti.i32), ti.cast(ti.floor(frac - 0.5 + radius), ti.i32)
+
+
+@ti.func
+def _ball_corner(x, y, z, dim: ti.template()):
+    """The lowest voxel of a point's ℓ-ball on every axis (what the address caches per point)."""
+    return ti.Vector([x, y, z][:dim])
 
 
 @ti.kernel
@@ -50,6 +56,8 @@ def scatter_sparse(counts: ti.template(), address: ti.template(), points: Points
             iz, fz = _cell_and_fraction(points[n, 2], inv_res)
             iz -= key_lo[2]
         x0, x1 = _row_range(fx, ell_vox)
+        lo = _ball_corner(ix + x0, iy + _row_range(fy, ell_vox)[0], iz + _row_range(fz, ell_vox)[0], dim)
+        near = address.near(lo)
         for oi in range(x0, x1 + 1):
             dx = oi + 0.5 - fx
             ry2 = ell2 - dx * dx
@@ -62,7 +70,7 @@ def scatter_sparse(counts: ti.template(), address: ti.template(), points: Points
                         if d2 < ell2:
                             w = sf2 * sparse_kernel_unit(1.0 - ti.sqrt(d2) * inv_ell)
                             if w > 0.0:
-                                deposit(counts, address, ti.Vector([ix + oi, iy + oj]), c, w)
+                                deposit_near(counts, address, near, lo, ti.Vector([ix + oi, iy + oj]), c, w)
                     else:
                         rz2 = ry2 - dy * dy
                         if rz2 > 0.0:
@@ -73,7 +81,8 @@ def scatter_sparse(counts: ti.template(), address: ti.template(), points: Points
                                 if d2 < ell2:
                                     w = sf2 * sparse_kernel_unit(1.0 - ti.sqrt(d2) * inv_ell)
                                     if w > 0.0:
-                                        deposit(counts, address, ti.Vector([ix + oi, iy + oj, iz + ok]), c, w)
+                                        deposit_near(counts, address, near, lo,
+                                                     ti.Vector([ix + oi, iy + oj, iz + ok]), c, w)
 
 
 @ti.kernel

@@ -80,6 +80,17 @@ def test_pool_grows_and_keeps_every_count(make_map, rng, monkeypatch):
     assert m.stats()["layout"] == "hashed>dense" and m.stats()["active_blocks"] == m._grid.arena.table.used
 
 
+def test_balls_wider_than_a_block(make_map, rng):
+    # ℓ = 10 voxels: a ball spans 3 leaf blocks per axis, past the per-point cache of 2^dim blocks
+    points = (rng.random((60, 3)) * 3.0).astype(np.float32)
+    labels = rng.integers(0, 2, len(points))
+    m = make_map(MapConfig(layout="hashed", ell=1.0))
+    m.insert_training(points, labels)
+    keys, counts = oracle_counts(points, labels, 0.1, 1.0, 1.0, 2)
+    table = m.extract()
+    assert_counts_close(keys, counts, table.keys, table.counts, rtol=1e-4, atol=1e-6)
+
+
 def test_unbounded_extent_far_from_the_origin(make_map, rng):
     m = make_map(MapConfig(layout="hashed", ell=0.3))  # default extent: 1 km × 1 km × 64 m
     corners = np.array([[-480.0, -490.0, -25.0], [470.0, 495.0, 28.0], [0.0, 0.0, 0.0]])
