@@ -14,7 +14,8 @@
 """
 import argparse
 import json
-import time
+import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -23,20 +24,17 @@ from tibki.kernels import grid as grid_module
 from tibki.runtime import pointer_snodes_supported
 from tibki.synthetic import synthetic_scan
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_insert import timed  # noqa: E402  (benchmarks/ is a folder of scripts)
+
 LAYOUT_EXTENT = [64.0, 64.0, 12.8]
 
 
 def best_of(repeats: int, run) -> float:
-    """Fastest of `repeats` timed calls of run() (Taichi synchronised after each)."""
+    """Fastest of `repeats` timed calls of run(), Taichi synchronised inside each."""
     import taichi as ti
 
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        ti.sync()
-        best = min(best, time.perf_counter() - start)
-    return best
+    return timed(lambda: (run(), ti.sync()), repeats)
 
 
 def leaf_rows(points, origin, repeats: int) -> list:

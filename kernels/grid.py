@@ -32,10 +32,15 @@ MAX_LEAF_BLOCK = {2: 16, 3: 8}
 LEAF_BLOCK_BYTES = 8192
 
 
+def block_bytes(dim: int, leaf: int, channels: int, itemsize: int = 4) -> int:
+    """Bytes of a leaf block of leaf^dim voxels × channels values (at least one)."""
+    return leaf ** dim * max(channels, 1) * itemsize
+
+
 def leaf_block(dim: int, channels: int, itemsize: int = 4) -> int:
     """Voxels per axis of a leaf block: the largest power of two ≤ MAX_LEAF_BLOCK within 8 KB."""
     leaf = MAX_LEAF_BLOCK[dim]
-    while leaf > 2 and leaf ** dim * max(channels, 1) * itemsize > LEAF_BLOCK_BYTES:
+    while leaf > 2 and block_bytes(dim, leaf, channels, itemsize) > LEAF_BLOCK_BYTES:
         leaf //= 2
     return leaf
 
@@ -197,6 +202,11 @@ class SparseGrid:
         return lo, lo + np.asarray(self.shape, np.int32)
 
     @property
+    def block_bytes(self) -> int:
+        """Bytes of one of this grid's leaf blocks."""
+        return block_bytes(self.dim, self.leaf, self.channels)
+
+    @property
     def address(self):
         """What kernels locate voxels with: the hashed grid's block table, or DIRECT (field index = grid index)."""
         return self.arena.table if self.arena.table is not None else DIRECT
@@ -223,7 +233,7 @@ class SparseGrid:
         if len(new) == 0:
             return
         needed = table.used + len(new)
-        check_pool_budget(needed, self.leaf ** self.dim * max(self.channels, 1) * 4)
+        check_pool_budget(needed, self.block_bytes)
         if needed > table.capacity and not may_grow:
             raise PoolFullError(needed, table.capacity)
         if needed > table.capacity:
@@ -328,11 +338,11 @@ MAX_POOL_VOXELS = 2 ** 31 - 1  # voxels of a dense window or hashed pool (int32 
 INITIAL_POOL_BLOCKS = 4096  # a hashed grid's first pool: 16 MiB for 3-D occupancy; it doubles as needed
 
 
-def check_pool_budget(blocks: int, block_bytes: int) -> None:
+def check_pool_budget(blocks: int, bytes_per_block: int) -> None:
     """Raise ValueError when `blocks` leaf blocks would exceed dense_budget_bytes()."""
-    if blocks * block_bytes > dense_budget_bytes():
-        raise ValueError(f"the map needs {blocks} blocks of {block_bytes} bytes "
-                         f"({blocks * block_bytes / 2 ** 30:.2f} GiB), over TIBKI_DENSE_BYTES = "
+    if blocks * bytes_per_block > dense_budget_bytes():
+        raise ValueError(f"the map needs {blocks} blocks of {bytes_per_block} bytes "
+                         f"({blocks * bytes_per_block / 2 ** 30:.2f} GiB), over TIBKI_DENSE_BYTES = "
                          f"{dense_budget_bytes() / 2 ** 30:.2f} GiB")
 
 
@@ -340,15 +350,15 @@ def _hashed_arena(dim: int, channels: int, dtype, blocks: int, capacity: int = 0
     """A new one-slot hashed arena whose pool holds `blocks` leaf blocks: capacity (default
     INITIAL_POOL_BLOCKS), doubled until they fit, within dense_budget_bytes()."""
     leaf = leaf_block(dim, channels)
-    block_bytes = leaf ** dim * max(channels, 1) * 4
-    check_pool_budget(blocks, block_bytes)
+    bytes_per_block = block_bytes(dim, leaf, channels)
+    check_pool_budget(blocks, bytes_per_block)
     most = MAX_POOL_VOXELS // leaf ** dim  # extraction numbers rows in int32
     if blocks > most:
         raise ValueError(f"the map needs {blocks} blocks, over the {most} of {leaf}^{dim} voxels one pool can number")
     capacity = capacity or INITIAL_POOL_BLOCKS
     while capacity < blocks:
         capacity *= 2
-    capacity = max(blocks, 1, min(capacity, dense_budget_bytes() // block_bytes, most))
+    capacity = max(blocks, 1, min(capacity, dense_budget_bytes() // bytes_per_block, most))
     arena = Arena(dim, (capacity * leaf,) + (leaf,) * (dim - 1), channels, dtype, 1, "hashed")
     _arenas.append(arena)
     return arena

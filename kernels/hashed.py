@@ -42,6 +42,11 @@ def unpack_blocks(packed: np.ndarray, dim: int) -> np.ndarray:
     return out
 
 
+def unique_blocks(blocks: np.ndarray) -> np.ndarray:
+    """The distinct rows of blocks (n, dim) as int32, sorted (a 1-D unique of packed coordinates)."""
+    return unpack_blocks(np.unique(pack_blocks(blocks)), blocks.shape[1]).astype(np.int32)
+
+
 def build_table(blocks: np.ndarray, size: int):
     """(keys (size, dim), slots (size,)) of a linear-probing table holding block i at slot i.
 
@@ -92,7 +97,7 @@ def blocks_touched(points: np.ndarray, inv_res: float, key_lo: np.ndarray, radiu
     offsets = np.stack(np.meshgrid(*[np.arange(int(extent[:, a].max()) + 1) for a in range(dim)],
                                    indexing="ij"), axis=-1).reshape(-1, dim)
     blocks = np.concatenate([lo[np.all(extent >= o, axis=1)] + o for o in offsets])
-    return unpack_blocks(np.unique(pack_blocks(blocks)), dim).astype(np.int32)
+    return unique_blocks(blocks)
 
 
 @ti.data_oriented
@@ -126,7 +131,7 @@ class HashedBlocks:
         if len(self.blocks) + len(blocks) > self.capacity:
             raise ValueError(f"{len(self.blocks) + len(blocks)} blocks exceed the pool's {self.capacity}")
         self.blocks = np.concatenate([self.blocks, blocks.astype(np.int32)])
-        self._packed = np.sort(pack_blocks(self.blocks))
+        self._packed = np.sort(np.concatenate([self._packed, pack_blocks(blocks)]))
         self.upload()
 
     def reset(self) -> None:

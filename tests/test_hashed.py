@@ -25,6 +25,12 @@ def probe(keys, slots, block):
     return EMPTY
 
 
+def points_in_more_blocks_than(capacity: int, extra_side: int = 0) -> np.ndarray:
+    """One point at the centre of each 0.8 m block (8³ voxels at 0.1 m) of a cube of more blocks than capacity."""
+    side = int(np.ceil((capacity + 1) ** (1 / 3))) + extra_side
+    return ((np.indices((side,) * 3).reshape(3, -1).T + 0.5) * 0.8).astype(np.float32)
+
+
 def test_host_table_finds_every_block_at_its_slot(rng):
     blocks = np.unique(rng.integers(0, 40, (3000, 3)), axis=0).astype(np.int32)
     keys, slots = build_table(blocks, 8192)
@@ -63,9 +69,8 @@ def test_blocks_touched_cover_every_voxel_with_mass(rng):
 def test_pool_grows_and_keeps_every_count(make_map, rng, monkeypatch):
     monkeypatch.setattr(grid_module, "INITIAL_POOL_BLOCKS", 8)
     m = make_map(MapConfig(layout="hashed", ell=0.2))
-    # four batches of points in more 0.8 m blocks than the (possibly reused) pool holds
-    side = int(np.ceil((m._grid.arena.table.capacity + 1) ** (1 / 3))) + 1
-    centres = ((np.indices((side,) * 3).reshape(3, -1).T + 0.5) * 0.8).astype(np.float32)
+    # four batches of points in more blocks than the (possibly reused) pool holds
+    centres = points_in_more_blocks_than(m._grid.arena.table.capacity, extra_side=1)
     jitter = (rng.random(centres.shape) * 0.4 - 0.2).astype(np.float32)
     batches = np.array_split(centres + jitter, 4)
     capacities = []
@@ -177,9 +182,7 @@ def test_a_view_pins_the_pool(make_map, rng, monkeypatch):
     monkeypatch.setattr(grid_module, "INITIAL_POOL_BLOCKS", 8)
     m = make_map(MapConfig(layout="hashed", ell=0.2))
     view = m.view()
-    # one point at the centre of each of more 0.8 m blocks than the (possibly reused) pool holds
-    side = int(np.ceil((m._grid.arena.table.capacity + 1) ** (1 / 3)))
-    points = ((np.indices((side,) * 3).reshape(3, -1).T + 0.5) * 0.8).astype(np.float32)
+    points = points_in_more_blocks_than(m._grid.arena.table.capacity)  # than the (possibly reused) pool holds
     labels = np.ones(len(points), np.int32)
     with pytest.raises(ExtentError, match="pool_blocks"):  # growing would move the fields under its kernels
         m.insert_training(points, labels)

@@ -15,7 +15,7 @@ from .kernels import continuous as continuous_kernels
 from .kernels import extract as extract_kernels
 from .kernels import scatter as scatter_kernels
 from .kernels.grid import PoolFullError, acquire_grid, release_grid
-from .kernels.hashed import blocks_touched
+from .kernels.hashed import blocks_touched, unique_blocks
 from .runtime import pointer_snodes_supported, require_taichi
 from .scan_input import apply_pose, as_labels, as_origin, as_points
 from .training import ScanStats, TrainingBuilder, TrainingSet
@@ -386,7 +386,7 @@ class BKIMap:
         if len(keys) and (np.any(keys < self._key_lo) or np.any(keys >= hi)):
             raise ExtentError(f"voxel keys outside this map's key range {self._key_lo.tolist()} … {(hi - 1).tolist()}")
         if len(keys):
-            self._reserve(lambda lo, leaf: np.unique((keys[np.any(counts != 0, axis=1)] - lo) // leaf, axis=0))
+            self._reserve(lambda lo, leaf: unique_blocks((keys[np.any(counts != 0, axis=1)] - lo) // leaf))
             scatter_kernels.add_voxel_counts(self._grid.field, self._grid.address, keys, counts, self._field_key_lo)
 
     # --- files ----------------------------------------------------------------------
@@ -410,7 +410,7 @@ class BKIMap:
             blocks = int(extract_kernels.count_blocks(self._grid.blocks, self._grid.leaf, self._grid.index_lo,
                                                       self._grid.index_hi))
         observed = self.num_observed()
-        block_bytes = self._grid.leaf ** self.dim * self.num_class * 4
+        block_bytes = self._grid.block_bytes
         top = "pointer" + ">pointer" * (len(self._grid.levels) - 1) if self.layout == "sparse" else self.layout
         return {"layout": top + ">dense", "leaf_block": self._grid.leaf, "dim": self.dim,
                 "num_class": self.num_class, "observed_voxels": observed, "active_blocks": blocks,
