@@ -5,7 +5,7 @@ points within ℓ of a test point lie in its cube and the 3^dim neighbours aroun
 """
 import taichi as ti
 
-from .posterior import FloatTable, IntTable, Priors, write_posterior
+from .posterior import FloatTable, IntTable, Priors, StateRule, write_posterior
 from .sparse_kernel import sparse_kernel
 
 CUBE_BIAS = 1 << 20  # host-side packing of cube coordinates, 21 bits per axis, to sort them
@@ -71,10 +71,8 @@ def continuous_mass(queries: ti.types.ndarray(dtype=ti.f32, ndim=2),
 
 
 @ti.kernel
-def posterior_of_mass(mass: ti.types.ndarray(dtype=ti.f32, ndim=2), priors: Priors,
-                      free_thresh: ti.f32, occupied_thresh: ti.f32, var_thresh: ti.f32,
+def posterior_of_mass(mass: ti.types.ndarray(dtype=ti.f32, ndim=2), priors: Priors, rule: StateRule,
                       table_f: FloatTable, table_i: IntTable):
     """Posterior tables for rows of kernel mass (one row per test point)."""
     for q in range(mass.shape[0]):
-        write_posterior(q, mass, ti.Vector([q]), 1.0, priors, free_thresh, occupied_thresh,
-                        var_thresh, table_f, table_i)
+        write_posterior(q, mass, ti.Vector([q]), 1.0, priors, rule, table_f, table_i)

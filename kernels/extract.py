@@ -9,7 +9,7 @@ host turns per-block counts into row offsets and no atomic is needed: OpenGL has
 import taichi as ti
 
 from .lookup import stored_voxel, voxel_index
-from .posterior import FloatTable, IntTable, Priors, channel_index, write_posterior
+from .posterior import FloatTable, IntTable, Priors, StateRule, channel_index, write_posterior
 from .scatter import Keys
 
 
@@ -65,7 +65,7 @@ def count_blocks(blocks: ti.template(), leaf: ti.template(), lo: ti.i32, hi: ti.
 
 @ti.func
 def _write_block_rows(m, counts: ti.template(), address: ti.template(), B, leaf: ti.template(), key_lo: ti.template(),
-                      priors: ti.template(), free_thresh, occupied_thresh, var_thresh, keys: ti.template(), raw: ti.template(),
+                      priors: ti.template(), rule: ti.template(), keys: ti.template(), raw: ti.template(),
                       table_f: ti.template(), table_i: ti.template()):
     """Write key, raw counts and posterior of the observed voxels of block B from row m on."""
     dim = ti.static(len(counts.shape) - 1)  # B may have a trailing channel-block axis
@@ -78,14 +78,14 @@ def _write_block_rows(m, counts: ti.template(), address: ti.template(), B, leaf:
                 keys[m, a] = K[a] + key_lo[a]
             for c in range(num_class):
                 raw[m, c] = counts[channel_index(I, c)]
-            write_posterior(m, counts, I, 1.0, priors, free_thresh, occupied_thresh, var_thresh, table_f, table_i)
+            write_posterior(m, counts, I, 1.0, priors, rule, table_f, table_i)
             m += 1
 
 
 @ti.kernel
 def compact_observed(counts: ti.template(), address: ti.template(), blocks: ti.template(), leaf: ti.template(),
-                     lo: ti.i32, hi: ti.i32, key_lo: Keys, priors: Priors, free_thresh: ti.f32,
-                     occupied_thresh: ti.f32, var_thresh: ti.f32, cursor: ti.types.ndarray(dtype=ti.i64, ndim=1),
+                     lo: ti.i32, hi: ti.i32, key_lo: Keys, priors: Priors, rule: StateRule,
+                     cursor: ti.types.ndarray(dtype=ti.i64, ndim=1),
                      keys: ti.types.ndarray(dtype=ti.i32, ndim=2), raw: ti.types.ndarray(dtype=ti.f32, ndim=2),
                      table_f: FloatTable, table_i: IntTable):
     """Sparse grids: every observed voxel of the active blocks in the slot [lo, hi); cursor[0] must start at 0."""
@@ -98,8 +98,7 @@ def compact_observed(counts: ti.template(), address: ti.template(), blocks: ti.t
                     n += 1
         if n > 0:
             m = ti.atomic_add(cursor[0], ti.cast(n, ti.i64))
-            _write_block_rows(m, counts, address, B, leaf, key_lo, priors, free_thresh, occupied_thresh,
-                              var_thresh, keys, raw, table_f, table_i)
+            _write_block_rows(m, counts, address, B, leaf, key_lo, priors, rule, keys, raw, table_f, table_i)
 
 
 @ti.func
@@ -131,26 +130,23 @@ def count_numbered_blocks(counts: ti.template(), blocks: ti.i32, block_counts: K
 @ti.kernel
 def compact_numbered_blocks(counts: ti.template(), address: ti.template(), blocks: ti.i32, block_counts: Keys,
                             leaf: ti.template(), offsets: ti.types.ndarray(dtype=ti.i32, ndim=1), key_lo: Keys,
-                            priors: Priors, free_thresh: ti.f32, occupied_thresh: ti.f32, var_thresh: ti.f32,
-                            keys: ti.types.ndarray(dtype=ti.i32, ndim=2), raw: ti.types.ndarray(dtype=ti.f32, ndim=2),
+                            priors: Priors, rule: StateRule, keys: ti.types.ndarray(dtype=ti.i32, ndim=2), raw: ti.types.ndarray(dtype=ti.f32, ndim=2),
                             table_f: FloatTable, table_i: IntTable):
     """Dense blocks: the observed voxels of block b from row offsets[b] on, for b < blocks."""
     dim = ti.static(len(counts.shape) - 1)
     for b in range(blocks):
         _write_block_rows(offsets[b], counts, address, _numbered_block(b, block_counts, dim), leaf, key_lo, priors,
-                          free_thresh, occupied_thresh, var_thresh, keys, raw, table_f, table_i)
+                          rule, keys, raw, table_f, table_i)
 
 
 @ti.kernel
 def query_voxels(counts: ti.template(), address: ti.template(), points: ti.types.ndarray(dtype=ti.f32, ndim=2),
-                 inv_res: ti.f64, key_lo: Keys, bounds_lo: Keys, bounds_hi: Keys, priors: Priors, free_thresh: ti.f32,
-                 occupied_thresh: ti.f32, var_thresh: ti.f32, table_f: FloatTable,
-                 table_i: IntTable):
+                 inv_res: ti.f64, key_lo: Keys, bounds_lo: Keys, bounds_hi: Keys, priors: Priors, rule: StateRule,
+                 table_f: FloatTable, table_i: IntTable):
     """Posterior of the voxel holding each point; points outside [bounds_lo, bounds_hi) read as unobserved."""
     dim = ti.static(len(counts.shape) - 1)
     for m in range(points.shape[0]):
         I, inside = voxel_index(ti.Vector([points[m, a] for a in ti.static(range(dim))]), inv_res, key_lo,
                                 bounds_lo, bounds_hi)
         J, weight = stored_voxel(address, I, inside, bounds_lo)
-        write_posterior(m, counts, J, weight, priors, free_thresh, occupied_thresh, var_thresh,
-                        table_f, table_i)
+        write_posterior(m, counts, J, weight, priors, rule, table_f, table_i)

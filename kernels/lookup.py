@@ -1,7 +1,7 @@
 """Voxel lookups at points: the index of a point's voxel, and its posterior (prior outside the grid)."""
 import taichi as ti
 
-from .posterior import classify, voxel_posterior
+from .posterior import beta_variance, voxel_posterior, voxel_state
 
 
 @ti.func
@@ -39,8 +39,11 @@ def stored_voxel(address: ti.template(), I, inside, bounds_lo: ti.template()):
 
 @ti.func
 def index_posterior(counts: ti.template(), address: ti.template(), I, inside, bounds_lo: ti.template(),
-                    priors: ti.template(), free_thresh, occupied_thresh, var_thresh):
-    """(prob, var, state, label, observed) of the voxel at grid index I; the prior when not inside."""
+                    priors: ti.template(), rule: ti.template()):
+    """(prob, var, state, label, observed) of the voxel at grid index I; the prior when not inside.
+
+    rule: a state-rule vector (kernels.posterior)."""
     J, weight = stored_voxel(address, I, inside, bounds_lo)
-    prob, var, label, _, _, mass = voxel_posterior(counts, J, weight, priors)
-    return prob, var, classify(prob, var, free_thresh, occupied_thresh, var_thresh), label, mass > 0.0
+    prob, var, label, label_alpha, total, mass = voxel_posterior(counts, J, weight, priors)
+    state = voxel_state(rule, prob, var, label, beta_variance(label_alpha, total), mass)
+    return prob, var, state, label, mass > 0.0

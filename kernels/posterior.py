@@ -3,11 +3,24 @@
 The grid stores the kernel mass each voxel received; priors are added here. The
 occupancy probability is 1 − mean of channel 0 (free space), so K = 2 is exactly
 the Beta occupancy model (channel 1 = α, channel 0 = β).
+
+The state rule is one small vector (rule, free_thresh, occupied_thresh, var_thresh), an
+ndarray for host kernels or a tuple of constants compiled into a MapView:
+- THRESHOLDS (BGKOctoMap): OCCUPIED when p > occupied_thresh and var < var_thresh, FREE when
+  p < free_thresh and var < var_thresh, else UNKNOWN (p and var of the occupancy marginal).
+- LARGEST_ALPHA (semantic BKI's `Semantics::update`): FREE when the class of largest α is 0
+  (free space), else OCCUPIED; UNKNOWN where the voxel received no mass or the variance of
+  that class's Dirichlet component is not below var_thresh (the original reads no threshold;
+  the default var_thresh of 1 never binds, a component's variance is at most 1/4).
 """
 import taichi as ti
 
 FREE, OCCUPIED, UNKNOWN = 0, 1, 2
 STATE_NAMES = ("free", "occupied", "unknown")
+
+# State rules and the positions of a state-rule vector.
+THRESHOLDS, LARGEST_ALPHA = 0, 1
+RULE, FREE_THRESH, OCCUPIED_THRESH, VAR_THRESH = 0, 1, 2, 3
 
 # Columns of the float and integer posterior tables the kernels fill.
 PROB, VAR, LABEL_PROB, LABEL_VAR = 0, 1, 2, 3
@@ -16,6 +29,12 @@ STATE, LABEL, OBSERVED = 0, 1, 2
 Priors = ti.types.ndarray(dtype=ti.f32, ndim=1)  # (K,)
 FloatTable = ti.types.ndarray(dtype=ti.f32, ndim=2)  # (M, 4)
 IntTable = ti.types.ndarray(dtype=ti.i32, ndim=2)  # (M, 3)
+StateRule = ti.types.ndarray(dtype=ti.f32, ndim=1)  # (4,): rule, free_thresh, occupied_thresh, var_thresh
+
+
+def state_rule_vector(rule: int, free_thresh: float, occupied_thresh: float, var_thresh: float) -> tuple:
+    """The state-rule vector the kernels read (a tuple; np.float32 array it for host kernels)."""
+    return (float(rule), float(free_thresh), float(occupied_thresh), float(var_thresh))
 
 
 @ti.func
@@ -48,16 +67,28 @@ def channel_index(I, c):
 
 
 @ti.func
-def prior_of(priors: ti.template(), c):
-    """Prior of class c from an ndarray or field, or from a Python tuple of constants (compiled in)."""
+def entry(values: ti.template(), c):
+    """values[c] of an ndarray or field, or of a Python tuple of constants (compiled in)."""
     value = ti.cast(0.0, ti.f32)
-    if ti.static(isinstance(priors, tuple)):
-        for j in ti.static(range(len(priors))):
+    if ti.static(isinstance(values, tuple)):
+        for j in ti.static(range(len(values))):
             if c == j:
-                value = priors[j]
+                value = values[j]
     else:
-        value = priors[c]
+        value = values[c]
     return value
+
+
+@ti.func
+def voxel_state(rule: ti.template(), prob, var, best, best_var, mass):
+    """FREE, OCCUPIED or UNKNOWN of a voxel by the state-rule vector `rule` (see the module doc)."""
+    state = UNKNOWN
+    if ti.cast(entry(rule, RULE), ti.i32) == LARGEST_ALPHA:
+        if mass > 0.0 and best_var < entry(rule, VAR_THRESH):
+            state = FREE if best == 0 else OCCUPIED
+    else:
+        state = classify(prob, var, entry(rule, FREE_THRESH), entry(rule, OCCUPIED_THRESH), entry(rule, VAR_THRESH))
+    return state
 
 
 @ti.func
@@ -74,30 +105,32 @@ def voxel_posterior(counts: ti.template(), I, weight, priors: ti.template()):
     best_alpha = ti.cast(-1.0, ti.f32)
     for c in range(num_class):
         raw = weight * counts[channel_index(I, c)]
-        a = raw + prior_of(priors, c)
+        a = raw + entry(priors, c)
         mass += raw
         total += a
         if a > best_alpha:
             best_alpha = a
             best = c
-    alpha_free = weight * counts[channel_index(I, 0)] + prior_of(priors, 0)
+    alpha_free = weight * counts[channel_index(I, 0)] + entry(priors, 0)
     prob = 1.0 - alpha_free / total
     return prob, beta_variance(alpha_free, total), best, best_alpha, total, mass
 
 
 @ti.func
-def write_posterior(m, counts: ti.template(), I, weight, priors: ti.template(), free_thresh, occupied_thresh,
-                    var_thresh, table_f: ti.template(), table_i: ti.template()):
+def write_posterior(m, counts: ti.template(), I, weight, priors: ti.template(), rule: ti.template(),
+                    table_f: ti.template(), table_i: ti.template()):
     """Fill row m of the posterior tables for the voxel at field index I, its counts times weight.
 
-    weight 0 gives the prior alone (a point outside the grid); returns the raw mass.
+    weight 0 gives the prior alone (a point outside the grid); rule: a state-rule vector;
+    returns the raw mass.
     """
     prob, var, best, best_alpha, total, mass = voxel_posterior(counts, I, weight, priors)
+    best_var = beta_variance(best_alpha, total)
     table_f[m, PROB] = prob
     table_f[m, VAR] = var
     table_f[m, LABEL_PROB] = best_alpha / total
-    table_f[m, LABEL_VAR] = beta_variance(best_alpha, total)
-    table_i[m, STATE] = classify(prob, var, free_thresh, occupied_thresh, var_thresh)
+    table_f[m, LABEL_VAR] = best_var
+    table_i[m, STATE] = voxel_state(rule, prob, var, best, best_var, mass)
     table_i[m, LABEL] = best
     table_i[m, OBSERVED] = 1 if mass > 0.0 else 0
     return mass

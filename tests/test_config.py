@@ -31,7 +31,7 @@ def test_extent_scales_with_resolution():
     ("free_thresh", 0.0), ("free_thresh", 1.0), ("occupied_thresh", 1.5), ("num_class", 1),
     ("num_class", 2.5), ("dim", 4), ("kernel", "gaussian"), ("prior_A", 0.0), ("var_thresh", 0.0),
     ("max_range", 0.0), ("resolution", float("nan")), ("priors", [1.0, 1.0, 1.0]), ("pool_blocks", -1),
-    ("pool_blocks", 2.5), ("layout", "octree"),
+    ("pool_blocks", 2.5), ("layout", "octree"), ("state_rule", "majority"),
 ])
 def test_out_of_range_values_name_the_field(field, value):
     with pytest.raises(ConfigError, match=field):
@@ -64,3 +64,10 @@ def test_preset_of_the_original_data_set():
     assert cfg.max_range == 8.0 and cfg.var_thresh == 100.0
     with pytest.raises(ConfigError, match="unknown preset"):
         preset("nope")
+
+
+def test_ell_below_the_resolution_is_refused_with_the_reason():
+    """ℓ < resolution leaves most training points no voxel centre to reach: 901 voxels for 218,907."""
+    with pytest.raises(ConfigError, match=r"'ell' \(0.05\) is below 'resolution' \(0.1\).*nearly empty"):
+        MapConfig(resolution=0.1, ell=0.05)
+    assert MapConfig(resolution=0.1, ell=0.05, kernel="counting").ell == 0.05  # the counting model has no ℓ

@@ -52,6 +52,8 @@ def test_map_after_host_fields_and_view_lookups_equal_query(make_map, rng):
     fill(2.0)
     maps = [wall_map(make_map), make_map(MapConfig(resolution=0.2, ell=0.5))]
     maps[1].insert_scan(rng.uniform(-3, 3, (400, 3)), origin=(0, 0, 0))
+    maps.append(make_map(MapConfig(num_class=4)))  # semantic: the largest-α state rule, compiled into the view
+    maps[2].insert_scan(rng.uniform(-1, 2, (600, 3)), origin=(0, 0, 0.5), labels=rng.integers(1, 4, 600))
     points = rng.uniform([-1, -1.5, -0.5], [3.5, 1.5, 1.5], (4000, 3)).astype(np.float32)
     points[:10] = [600.0, 0.0, 0.0]  # outside every extent: the prior, as query gives
     for m in maps:

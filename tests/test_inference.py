@@ -11,15 +11,18 @@ def random_training(rng, n, dim, num_class, span=2.0):
     return points, rng.integers(0, num_class, n)
 
 
-@pytest.mark.parametrize("num_class", [2, 5])
-def test_extracted_posterior_matches_oracle(make_map, rng, num_class):
-    cfg = MapConfig(num_class=num_class, var_thresh=0.05, free_thresh=0.35, occupied_thresh=0.6)
+@pytest.mark.parametrize("num_class, state_rule", [(2, "auto"), (5, "auto"), (5, "thresholds"),
+                                                   (2, "largest_alpha")])
+def test_extracted_posterior_matches_oracle(make_map, rng, num_class, state_rule):
+    cfg = MapConfig(num_class=num_class, var_thresh=0.05, free_thresh=0.35, occupied_thresh=0.6,
+                    state_rule=state_rule)
     m = make_map(cfg)
     points, labels = random_training(rng, 1500, 3, num_class)
     m.insert_training(points, labels)
     table = m.extract().sorted()
     keys, counts = oracle_counts(points, labels, cfg.resolution, cfg.ell, cfg.sf2, num_class)
-    reference = oracle_posterior(table.counts, cfg.class_priors, cfg.free_thresh, cfg.occupied_thresh, cfg.var_thresh)
+    reference = oracle_posterior(table.counts, cfg.class_priors, cfg.free_thresh, cfg.occupied_thresh, cfg.var_thresh,
+                                 cfg.resolved_state_rule)
     for name in ("prob", "var", "label_prob", "label_var"):
         np.testing.assert_allclose(getattr(table, name), reference[name], rtol=1e-4, atol=1e-6, err_msg=name)
     # states may differ only where a value sits on a threshold within float32 rounding
@@ -42,6 +45,52 @@ def test_state_thresholds_hand_worked(make_map):
     assert table.state.tolist() == [FREE, OCCUPIED, UNKNOWN, UNKNOWN]
     assert table.prob[0] == pytest.approx(1 / 11, rel=1e-6)
     assert table.var[0] == pytest.approx(10 / (121 * 12), rel=1e-5)
+
+
+def test_auto_state_rule_follows_the_original_codes():
+    assert MapConfig(num_class=2).resolved_state_rule == "thresholds"  # BGKOctoMap
+    assert MapConfig(num_class=4).resolved_state_rule == "largest_alpha"  # semantic BKI
+    assert MapConfig(num_class=4, state_rule="thresholds").resolved_state_rule == "thresholds"
+
+
+def test_largest_alpha_rule_hand_worked(make_map):
+    """Semantic BKI's rule: the class of largest α decides; a grazed ground voxel whose occupancy
+    marginal p sits at 0.56 (unknown by the thresholds) is occupied ground."""
+    cfg = MapConfig(kernel="counting", resolution=1.0, num_class=4, priors=[0.001] * 4)
+    m = make_map(cfg)
+    # (0): 44 free, 56 ground → α = (44, 56, 0, 0): p = 0.56, largest class 1 → OCCUPIED, class 1
+    # (1): 40 free, 30 class 2, 30 class 3 → p = 0.6 but largest α is free → FREE
+    # (2): 1 class 3 → OCCUPIED, class 3;  (3): 2 free, 2 class 1: a tie goes to the lower class, free
+    rows = [(0, 0, 44), (0, 1, 56), (1, 0, 40), (1, 2, 30), (1, 3, 30), (2, 3, 1), (3, 0, 2), (3, 1, 2)]
+    points = [[x + 0.5, 0.5, 0.5] for x, _, n in rows for _ in range(n)]
+    labels = [c for _, c, n in rows for _ in range(n)]
+    m.insert_training(points, labels)
+    table = m.extract().sorted()
+    assert table.state.tolist() == [OCCUPIED, FREE, OCCUPIED, FREE]
+    assert table.label.tolist() == [1, 0, 3, 0]
+    assert table.prob[0] == pytest.approx(0.56, abs=1e-4)
+    # the same voxels by query, and an unobserved voxel, which is UNKNOWN (not the prior's class 0)
+    result = m.query([[0.5, 0.5, 0.5], [1.5, 0.5, 0.5], [2.5, 0.5, 0.5], [3.5, 0.5, 0.5], [9.5, 0.5, 0.5]])
+    assert result.state.tolist() == [OCCUPIED, FREE, OCCUPIED, FREE, UNKNOWN]
+    # the thresholds rule, asked for, calls voxel 0 unknown (p = 0.56 < occupied_thresh 0.7)
+    thresholds = make_map(cfg.replace(state_rule="thresholds"))
+    thresholds.insert_training(points, labels)
+    assert thresholds.extract().sorted().state.tolist() == [UNKNOWN, UNKNOWN, OCCUPIED, UNKNOWN]
+
+
+def test_largest_alpha_rule_with_var_thresh(make_map):
+    """A var_thresh the user sets makes voxels whose winning class is uncertain UNKNOWN."""
+    cfg = MapConfig(kernel="counting", resolution=1.0, num_class=3, priors=[0.001] * 3, var_thresh=0.05)
+    m = make_map(cfg)
+    # (0): 1 class 2 → α ≈ (0, 0, 1): var of class 2 = 1·0.002/(1.002²·2.002) ≈ 0.001 → OCCUPIED
+    # (1): 1 class 1 and 1 class 2 → largest α class 1 (tie, lower), var = 0.5·0.5/3 ≈ 0.083 → UNKNOWN
+    # (2): 20 free, 5 class 1 → free, var = 0.8·0.2/26 ≈ 0.006 → FREE
+    points = [[0.5, 0.5, 0.5], [1.5, 0.5, 0.5], [1.5, 0.5, 0.5]] + [[2.5, 0.5, 0.5]] * 25
+    labels = [2, 1, 2] + [0] * 20 + [1] * 5
+    m.insert_training(points, labels)
+    table = m.extract().sorted()
+    assert table.state.tolist() == [OCCUPIED, UNKNOWN, FREE]
+    assert table.label_var[1] == pytest.approx(0.5 * 0.5 / 3, rel=1e-3)
 
 
 def test_query_reads_voxels_and_never_activates(make_map, rng):
@@ -69,6 +118,9 @@ def test_continuous_query_at_centres_equals_voxels(make_map, rng, dim):
     continuous = m.query_continuous(table.centers.astype(np.float32))
     np.testing.assert_allclose(continuous.prob, table.prob, rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(continuous.label_prob, table.label_prob, rtol=1e-4, atol=1e-6)
+    # the same state rule (largest α for K = 5) wherever the winner is clear
+    clear = table.label_prob > 0.501
+    np.testing.assert_array_equal(continuous.state[clear], table.state[clear])
 
 
 def test_continuous_query_matches_brute_force_oracle(make_map, rng):

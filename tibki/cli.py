@@ -13,7 +13,7 @@ app = typer.Typer(help="Continuous occupancy and semantic mapping by Bayesian ke
 # Command-line overrides and the config fields they set.
 OVERRIDES = {"resolution": float, "sf2": float, "ell": float, "free_resolution": float, "ds_resolution": float,
              "max_range": float, "free_thresh": float, "occupied_thresh": float, "var_thresh": float,
-             "prior_A": float, "prior_B": float, "num_class": int, "kernel": str}
+             "prior_A": float, "prior_B": float, "num_class": int, "kernel": str, "state_rule": str}
 
 
 class OnError(str, Enum):
@@ -53,7 +53,9 @@ def _start_taichi(arch: str, threads: int) -> None:
 def fuse(
     dataset: Path = typer.Argument(..., help="PCD / PLY / NPY folder, KITTI sequence, CARMEN log or ROS bag"),
     outdir: Optional[Path] = typer.Option(None, "-o", "--outdir", help="default: a new folder under results/"),
-    config: Optional[Path] = typer.Option(None, "--config", help="YAML with the original parameter names"),
+    config: Optional[list[Path]] = typer.Option(None, "--config", help="YAML with the original parameter names; "
+                                                "repeatable, later files win (e.g. semantic_bki.yaml, then the "
+                                                "dataset's yaml, as the original launch files layer them)"),
     preset: Optional[str] = typer.Option(None, help="a named parameter set, e.g. la3dm_sim_structured"),
     fmt: Optional[str] = typer.Option(None, "--format", help="pcd, kitti, semantickitti, carmen, bag, points"),
     label_map: Optional[Path] = typer.Option(None, help="SemanticKITTI label-map YAML (learning_map)"),
@@ -72,6 +74,9 @@ def fuse(
     prior_b: Optional[float] = typer.Option(None, "--prior-b", rich_help_panel="Parameters"),
     num_class: Optional[int] = typer.Option(None, rich_help_panel="Parameters"),
     kernel: Optional[str] = typer.Option(None, help="sparse or counting", rich_help_panel="Parameters"),
+    state_rule: Optional[str] = typer.Option(None, help="auto (thresholds for 2 classes, largest_alpha for more), "
+                                             "thresholds (BGKOctoMap) or largest_alpha (semantic BKI)",
+                                             rich_help_panel="Parameters"),
     scans: Optional[str] = typer.Option(None, help="range START:STOP of scans to fuse"),
     stride: int = typer.Option(1, help="fuse every n-th scan"),
     arch: str = typer.Option("cpu", help="cpu, cuda, vulkan, metal or opengl"),
@@ -106,11 +111,19 @@ def fuse(
     try:
         fmt = fmt or detect_format(dataset)
         reader = open_dataset(dataset, fmt, label_map=label_map, labels=labels, poses=poses)
-        base = tibki.MapConfig.from_yaml(config) if config else (tibki.preset(preset) if preset else tibki.MapConfig())
+        base = tibki.preset(preset) if preset else None
+        if config:
+            from tibki.config_files import layer_configs
+
+            layered = layer_configs(config, base)
+            for line in layered.messages():
+                typer.echo(line, err=True)
+            base = layered.config
+        base = base or tibki.MapConfig()
         values = dict(resolution=resolution, sf2=sf2, ell=ell, free_resolution=free_resolution,
                       ds_resolution=ds_resolution, max_range=max_range, free_thresh=free_thresh,
                       occupied_thresh=occupied_thresh, var_thresh=var_thresh, prior_A=prior_a, prior_B=prior_b,
-                      num_class=num_class, kernel=kernel)
+                      num_class=num_class, kernel=kernel, state_rule=state_rule)
         changes = {k: v for k, v in values.items() if v is not None}
         dim = 2 if fmt == "carmen" else 3
         if dim != base.dim:

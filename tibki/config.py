@@ -15,6 +15,7 @@ from .errors import ConfigError
 
 KERNELS = ("sparse", "counting")
 LAYOUTS = ("auto", "sparse", "hashed", "dense")
+STATE_RULES = ("auto", "thresholds", "largest_alpha")
 
 # Default extent at resolution 0.1 m; it scales with the resolution (same voxel count).
 DEFAULT_EXTENT_AT_0_1 = {2: (1024.0, 1024.0), 3: (1024.0, 1024.0, 64.0)}
@@ -34,7 +35,15 @@ class MapConfig:
         ds_resolution: voxel size for down-sampling hits and free samples; ≤ 0 turns it off.
         max_range: hits farther than this from the sensor are dropped; −1 = unlimited.
         max_range_free: keep the beams of dropped far hits as free space up to max_range (OctoMap).
-        free_thresh, occupied_thresh: probability thresholds of the free / occupied states.
+        state_rule: how a voxel's state is decided. "thresholds" (BGKOctoMap): OCCUPIED when the
+            occupancy probability p = 1 − α₀/Σα exceeds occupied_thresh, FREE when it is below
+            free_thresh, each only while the variance is below var_thresh; else UNKNOWN.
+            "largest_alpha" (semantic BKI): FREE when the class of largest α is 0 (free space),
+            else OCCUPIED; UNKNOWN where nothing was observed or that class's variance is not
+            below var_thresh (never, at the default 1). "auto": thresholds for num_class = 2,
+            largest_alpha for more classes, as the original codes do.
+        free_thresh, occupied_thresh: probability thresholds of the free / occupied states
+            (the thresholds rule).
         var_thresh: variance below which a voxel may be classified free or occupied.
         prior_A, prior_B: Beta prior pseudocounts of occupied (α) and free (β).
         priors: optional per-class Dirichlet priors (length num_class; class 0 is free).
@@ -61,6 +70,7 @@ class MapConfig:
     ds_resolution: float = 0.1
     max_range: float = -1.0
     max_range_free: bool = False
+    state_rule: str = "auto"
     free_thresh: float = 0.3
     occupied_thresh: float = 0.7
     var_thresh: float = 1.0
@@ -111,8 +121,15 @@ class MapConfig:
             raise ConfigError(f"config field 'layout' must be one of {LAYOUTS}, got {self.layout!r}")
         if not isinstance(self.pool_blocks, int) or isinstance(self.pool_blocks, bool) or self.pool_blocks < 0:
             raise ConfigError(f"config field 'pool_blocks' must be an integer ≥ 0, got {self.pool_blocks!r}")
+        if self.state_rule not in STATE_RULES:
+            raise ConfigError(f"config field 'state_rule' must be one of {STATE_RULES}, got {self.state_rule!r}")
         if self.kernel not in KERNELS:
             raise ConfigError(f"config field 'kernel' must be one of {KERNELS}, got {self.kernel!r}")
+        if self.kernel == "sparse" and self.ell < self.resolution:
+            # a training point reaches only voxel centres within ℓ: below one voxel most points reach none
+            raise ConfigError(f"config field 'ell' ({self.ell}) is below 'resolution' ({self.resolution}): the kernel "
+                              f"would reach no voxel centre from most training points and leave the map nearly "
+                              f"empty; use ell ≥ resolution (the original codes use 2–3×) or kernel 'counting'")
         if self.priors is not None:
             if len(self.priors) != self.num_class:
                 raise ConfigError(f"config field 'priors' needs num_class = {self.num_class} values, "
@@ -142,6 +159,20 @@ class MapConfig:
         if self.priors is not None:
             return [float(p) for p in self.priors]
         return [float(self.prior_B)] + [float(self.prior_A) / (self.num_class - 1)] * (self.num_class - 1)
+
+    @property
+    def resolved_state_rule(self) -> str:
+        """The state rule in force: state_rule, with "auto" resolved by num_class."""
+        if self.state_rule != "auto":
+            return self.state_rule
+        return "thresholds" if self.num_class == 2 else "largest_alpha"
+
+    def state_rule_vector(self) -> tuple:
+        """(rule, free_thresh, occupied_thresh, var_thresh) as the kernels read it (kernels.posterior)."""
+        from .kernels.posterior import LARGEST_ALPHA, THRESHOLDS, state_rule_vector
+
+        rule = LARGEST_ALPHA if self.resolved_state_rule == "largest_alpha" else THRESHOLDS
+        return state_rule_vector(rule, self.free_thresh, self.occupied_thresh, self.var_thresh)
 
     @property
     def extent_m(self) -> tuple:

@@ -22,6 +22,10 @@ from .training import ScanStats, TrainingBuilder, TrainingSet
 from .voxels import Posterior, VoxelTable
 
 OUT_OF_EXTENT = ("raise", "drop")
+# The map origin is map_center rounded to a whole number of this many voxels per axis: grid keys
+# stay integral, and down-sampling cells stay aligned with the world's wherever ds_resolution
+# divides this many voxels (as in every original config).
+ORIGIN_SNAP_VOXELS = 1024
 
 
 def check_out_of_extent(policy: str) -> None:
@@ -50,10 +54,17 @@ class BKIMap:
         self.dim, self.num_class = cfg.dim, cfg.num_class
         self.resolution = float(cfg.resolution)
         self._inv_res = 1.0 / self.resolution
-        extent, center = np.array(cfg.extent_m), np.array(cfg.center_m)
+        extent, center = np.array(cfg.extent_m), np.array(cfg.center_m, dtype=np.float64)
         n_vox = np.ceil(extent / self.resolution).astype(np.int64)
-        key_lo = np.floor(center / self.resolution).astype(np.int64) - n_vox // 2
-        if np.any(np.abs(key_lo) + 2 * n_vox >= 2 ** 31 - 1):
+        # Far from the world origin (a UTM northing is ~5·10⁶ m) float32 cannot hold coordinates to
+        # a voxel: the map works in coordinates relative to a float64 origin near map_center, which
+        # is subtracted in float64 before anything becomes float32. Keys the map reports are world
+        # keys, floor(x / resolution) = local key + origin_key.
+        self._origin_key = (np.round(center / self.resolution / ORIGIN_SNAP_VOXELS).astype(np.int64)
+                            * ORIGIN_SNAP_VOXELS)
+        self.origin_m = self._origin_key * self.resolution
+        key_lo = np.floor((center - self.origin_m) / self.resolution).astype(np.int64) - n_vox // 2
+        if np.any(np.abs(key_lo + self._origin_key) + 2 * n_vox >= 2 ** 31 - 1):
             raise ExtentError(f"extent {extent.tolist()} m at resolution {self.resolution} m needs voxel keys "
                               f"beyond int32; use a coarser resolution or a smaller extent")
         default_voxels = np.ceil(np.array(DEFAULT_EXTENT_AT_0_1[self.dim]) / 0.1).astype(np.int64)
@@ -63,15 +74,15 @@ class BKIMap:
                                       layout=self.layout, pool_blocks=cfg.pool_blocks)
         except ValueError as exc:
             raise ExtentError(str(exc)) from None
-        self._key_lo = self._grid.key_lo
-        self._field_key_lo = self._grid.field_key_lo  # what kernels index the shared field with
-        self.lo_m = self._key_lo * self.resolution
-        self.hi_m = (self._key_lo + np.array(self._grid.shape)) * self.resolution
+        self._key_lo = self._grid.key_lo  # local keys, as the kernels see them
+        self._field_key_lo = self._grid.field_key_lo  # what kernels index the shared field with (local keys)
+        local_lo = self._key_lo * self.resolution
+        local_hi = (self._key_lo + np.array(self._grid.shape)) * self.resolution
+        self.lo_m, self.hi_m = local_lo + self.origin_m, local_hi + self.origin_m  # world metres
         margin = cfg.ell + self.resolution  # a training point's ℓ-ball stays inside the grid
-        self._inner_lo, self._inner_hi = self.lo_m + margin, self.hi_m - margin
+        self._inner_lo, self._inner_hi = local_lo + margin, local_hi - margin  # local metres
         self._priors = np.asarray(cfg.class_priors, np.float32)
-        self._thresholds = (np.float32(cfg.free_thresh), np.float32(cfg.occupied_thresh),
-                            np.float32(cfg.var_thresh))
+        self._state_rule = np.asarray(cfg.state_rule_vector(), np.float32)
         self._builder = TrainingBuilder(cfg, host_downsampling=self.layout != "sparse")
         self._training = []  # kept (points, labels) when config.keep_training
         self._bins = None
@@ -109,13 +120,17 @@ class BKIMap:
 
     @property
     def key_lo(self) -> np.ndarray:
-        """Voxel key of the map's first voxel on each axis."""
-        return self._key_lo.copy()
+        """World voxel key of the map's first voxel on each axis."""
+        return self._key_lo + self._origin_key
 
     @property
     def field_key_lo(self) -> np.ndarray:
-        """Field index of voxel key k is k − field_key_lo (for host kernels that read `counts`)."""
-        return self._field_key_lo.copy()
+        """Field index of world voxel key k is k − field_key_lo (for host kernels that read `counts`)."""
+        return self._field_key_lo + self._origin_key
+
+    def to_local(self, points) -> np.ndarray:
+        """World coordinates (float64) → the map's local frame, float64: x − origin_m."""
+        return np.asarray(points, dtype=np.float64) - self.origin_m
 
     def view(self):
         """A MapView: @ti.func lookups and ray casts of this map for the host's own Taichi kernels."""
@@ -171,14 +186,19 @@ class BKIMap:
             if free_beams is not None:
                 free_beams, _ = apply_pose(free_beams, pose, self.dim)
         origin = as_origin(origin, self.dim)
+        world_origin = origin
+        points, origin = self.to_local(points), self.to_local(origin)
+        if free_beams is not None:
+            free_beams = self.to_local(free_beams)
         if labels is None:
             if self.num_class > 2 and len(points):
                 raise ScanError(f"a semantic map (num_class = {self.num_class}) needs labels for every point")
             labels = np.ones(len(points), np.int32)
         labels = as_labels(labels, len(points), 1, self.num_class)
         if not self._inside(origin[None, :])[0]:
-            raise ExtentError(f"sensor origin {origin.tolist()} lies outside the map extent "
-                              f"{self.lo_m.tolist()} … {self.hi_m.tolist()} m")
+            raise ExtentError(f"sensor origin {world_origin.tolist()} lies outside the map extent "
+                              f"{self.lo_m.tolist()} … {self.hi_m.tolist()} m; centre the map on the data "
+                              f"with MapConfig(map_center=…)")
         stats = ScanStats(points_in=len(points))
         if free_beams is not None:
             free_beams, _ = self._finite_inside(free_beams, None, out_of_extent, stats, "free beam end(s)")
@@ -195,9 +215,11 @@ class BKIMap:
         if not inside.all():
             if out_of_extent == "raise":
                 raise ExtentError(f"{int((~inside).sum())} {what} lie outside the map extent "
-                                  f"{self._inner_lo.tolist()} … {self._inner_hi.tolist()} m, e.g. "
-                                  f"{points[np.argmin(inside)].tolist()}; pass out_of_extent='drop' to count "
-                                  f"and drop them")
+                                  f"{(self._inner_lo + self.origin_m).tolist()} … "
+                                  f"{(self._inner_hi + self.origin_m).tolist()} m, e.g. "
+                                  f"{(points[np.argmin(inside)] + self.origin_m).tolist()}; pass "
+                                  f"out_of_extent='drop' to count and drop them, or set MapConfig(extent=…, "
+                                  f"map_center=…)")
             stats.dropped_out_of_extent += int((~inside).sum())
             points = points[inside]
             labels = labels[inside] if labels is not None else None
@@ -211,6 +233,7 @@ class BKIMap:
         labels = as_labels(labels, len(points), 0, self.num_class)
         if not np.all(np.isfinite(points)):
             raise ScanError(f"training points must be finite: {int((~np.isfinite(points)).any(1).sum())} are not")
+        points = self.to_local(points)
         points, labels = self._finite_inside(points, labels, out_of_extent, ScanStats(), "training point(s)")
         self._scatter(points, labels)
         return len(points)
@@ -278,7 +301,7 @@ class BKIMap:
         keys = np.empty((count, self.dim), np.int32)
         counts = np.empty((count, self.num_class), np.float32)
         table_f, table_i = np.empty((count, 4), np.float32), np.empty((count, 3), np.int32)
-        posterior_args = (self._priors, *self._thresholds)
+        posterior_args = (self._priors, self._state_rule)
         if count and per_block is not None:
             # row offsets per block: no atomics (OpenGL has no 64-bit ones); a pool holds < 2^31 voxels
             offsets = np.zeros(len(per_block), np.int64)
@@ -292,17 +315,18 @@ class BKIMap:
             extract_kernels.compact_observed(grid.field, grid.address, grid.blocks, grid.leaf, grid.index_lo,
                                              grid.index_hi, self._field_key_lo, *posterior_args, cursor,
                                              keys, counts, table_f, table_i)
+        keys += self._origin_key.astype(np.int32)  # world keys (they fit int32: checked in __init__)
         return VoxelTable(keys=keys, counts=counts, posterior=Posterior.from_tables(table_f, table_i),
                           resolution=self.resolution, priors=self._priors)
 
     def query(self, points) -> Posterior:
         """Posterior of the voxel that holds each point (points outside the extent: prior, unobserved)."""
         self._require_alive()
-        points = np.ascontiguousarray(as_points(points, self.dim, "query points"), dtype=np.float32)
+        points = np.ascontiguousarray(self.to_local(as_points(points, self.dim, "query points")), dtype=np.float32)
         table_f, table_i = np.empty((len(points), 4), np.float32), np.empty((len(points), 3), np.int32)
         extract_kernels.query_voxels(self._grid.field, self._grid.address, points, self._inv_res, self._field_key_lo,
                                      *self._grid.index_bounds, self._priors,
-                                     *self._thresholds, table_f, table_i)
+                                     self._state_rule, table_f, table_i)
         return Posterior.from_tables(table_f, table_i)
 
     def query_continuous(self, points) -> Posterior:
@@ -318,25 +342,30 @@ class BKIMap:
         if not self.config.keep_training:
             raise ValueError("continuous queries need the training points: create the map with "
                              "keep_training=True")
-        points = np.ascontiguousarray(as_points(points, self.dim, "query points"), dtype=np.float32)
+        points = np.ascontiguousarray(self.to_local(as_points(points, self.dim, "query points")), dtype=np.float32)
         mass = np.zeros((len(points), self.num_class), np.float32)
         bins = self._training_bins()
         if bins is not None:
             continuous_kernels.continuous_mass(points, *bins, float(self.config.ell), np.float32(self.config.sf2),
                                                self.dim, mass)
         table_f, table_i = np.empty((len(points), 4), np.float32), np.empty((len(points), 3), np.int32)
-        continuous_kernels.posterior_of_mass(mass, self._priors, *self._thresholds, table_f, table_i)
+        continuous_kernels.posterior_of_mass(mass, self._priors, self._state_rule, table_f, table_i)
         return Posterior.from_tables(table_f, table_i)
 
     def training_points(self):
-        """The kept training points (N, dim) and labels (N,), or empty arrays."""
+        """The kept training points (N, dim), in world coordinates (float64), and labels (N,), or empty arrays."""
+        points, labels = self._local_training()
+        return points + self.origin_m, labels
+
+    def _local_training(self):
+        """The kept training points in the map's local frame (float32) and their labels."""
         if not self._training:
             return np.empty((0, self.dim), np.float32), np.empty(0, np.int32)
         return (np.concatenate([p for p, _ in self._training]), np.concatenate([l for _, l in self._training]))
 
     def _training_bins(self):
         if self._bins is None and self._training:
-            points, labels = self.training_points()
+            points, labels = self._local_training()
             self._training = [(points, labels)]
             cubes = np.floor(points.astype(np.float64) / self.config.ell).astype(np.int64)
             key = np.zeros(len(points), np.int64)
@@ -367,24 +396,28 @@ class BKIMap:
         table = other.extract()
         self.add_counts(table.keys, table.counts)
         if self.config.keep_training:
-            self._training.extend(other._training)
+            shift = other.origin_m - self.origin_m  # from its local frame to this map's
+            self._training.extend(((points + shift).astype(np.float32), labels) for points, labels in other._training)
             self._bins = None
         self.scans_inserted += other.scans_inserted
         self.training_inserted += other.training_inserted
 
     def add_counts(self, keys, counts) -> None:
-        """Add raw pseudocounts (M, K) at integer voxel keys (M, dim)."""
+        """Add raw pseudocounts (M, K) at integer world voxel keys (M, dim), floor(x / resolution)."""
         self._require_alive()
-        keys = np.ascontiguousarray(keys, dtype=np.int32)
+        keys = np.asarray(keys)
         counts = np.ascontiguousarray(counts, dtype=np.float32)
         if keys.ndim != 2 or keys.shape[1] != self.dim or counts.shape != (len(keys), self.num_class):
             raise ScanError(f"keys (M, {self.dim}) and counts (M, {self.num_class}) expected, got "
                             f"{keys.shape} and {counts.shape}")
+        local = keys.astype(np.int64) - self._origin_key
         if not np.all(np.isfinite(counts)) or np.any(counts < 0):
             raise ScanError("counts must be finite and non-negative")
         hi = self._key_lo + np.array(self._grid.shape)
-        if len(keys) and (np.any(keys < self._key_lo) or np.any(keys >= hi)):
-            raise ExtentError(f"voxel keys outside this map's key range {self._key_lo.tolist()} … {(hi - 1).tolist()}")
+        if len(keys) and (np.any(local < self._key_lo) or np.any(local >= hi)):
+            raise ExtentError(f"voxel keys outside this map's key range {self.key_lo.tolist()} … "
+                              f"{(hi - 1 + self._origin_key).tolist()}")
+        keys = np.ascontiguousarray(local, dtype=np.int32)
         if len(keys):
             self._reserve(lambda lo, leaf: unique_blocks((keys[np.any(counts != 0, axis=1)] - lo) // leaf))
             scatter_kernels.add_voxel_counts(self._grid.field, self._grid.address, keys, counts, self._field_key_lo)

@@ -46,19 +46,28 @@ def oracle_counts(points, labels, resolution: float, ell: float, sf2: float, num
     return unique, counts
 
 
-def oracle_posterior(counts, priors, free_thresh: float, occupied_thresh: float, var_thresh: float) -> dict:
-    """Dirichlet posterior of rows of counts: prob, var, state (0 free, 1 occupied, 2 unknown), label, …"""
+def oracle_posterior(counts, priors, free_thresh: float, occupied_thresh: float, var_thresh: float,
+                     state_rule: str = "thresholds") -> dict:
+    """Dirichlet posterior of rows of counts: prob, var, state (0 free, 1 occupied, 2 unknown), label, …
+
+    state_rule: "thresholds" (BGKOctoMap) or "largest_alpha" (semantic BKI), as MapConfig.state_rule."""
     alpha = np.asarray(counts, dtype=np.float64) + np.asarray(priors, dtype=np.float64)
     total = alpha.sum(axis=1)
     prob = 1.0 - alpha[:, 0] / total
     var = alpha[:, 0] * (total - alpha[:, 0]) / (total ** 2 * (total + 1))
     label = np.argmax(alpha, axis=1)
     best = alpha[np.arange(len(alpha)), label]
+    label_var = best * (total - best) / (total ** 2 * (total + 1))
     state = np.full(len(alpha), 2, np.uint8)
-    state[(prob < free_thresh) & (var < var_thresh)] = 0
-    state[(prob > occupied_thresh) & (var < var_thresh)] = 1
-    return dict(prob=prob, var=var, state=state, label=label, label_prob=best / total,
-                label_var=best * (total - best) / (total ** 2 * (total + 1)))
+    if state_rule == "largest_alpha":
+        known = (np.asarray(counts).sum(axis=1) > 0) & (label_var < var_thresh)
+        state[known] = np.where(label[known] == 0, 0, 1)
+    elif state_rule == "thresholds":
+        state[(prob < free_thresh) & (var < var_thresh)] = 0
+        state[(prob > occupied_thresh) & (var < var_thresh)] = 1
+    else:
+        raise ValueError(f"unknown state rule {state_rule!r}")
+    return dict(prob=prob, var=var, state=state, label=label, label_prob=best / total, label_var=label_var)
 
 
 def oracle_continuous(queries, points, labels, ell: float, sf2: float, num_class: int) -> np.ndarray:

@@ -69,9 +69,9 @@ def warm_up(config: MapConfig) -> None:
         origin = np.asarray(config.center_m)
         hits = origin + np.eye(dim)[:1] * max(2 * config.free_resolution, 3 * config.resolution)
         labels = np.ones(1, np.int32)
-        m.insert_scan(hits.astype(np.float32), origin=origin, labels=labels)
+        m.insert_scan(hits, origin=origin, labels=labels)
         m.extract()
-        m.query(hits.astype(np.float32))
+        m.query(hits)
     finally:
         m.destroy()
 

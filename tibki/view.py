@@ -42,8 +42,7 @@ class MapView:
         lo, hi = grid.index_bounds
         self.bounds_lo, self.bounds_hi = tuple(int(v) for v in lo), tuple(int(v) for v in hi)
         self.priors = tuple(float(p) for p in cfg.class_priors)
-        self.free_thresh, self.occupied_thresh = float(cfg.free_thresh), float(cfg.occupied_thresh)
-        self.var_thresh = float(cfg.var_thresh)
+        self.state_rule = cfg.state_rule_vector()  # compiled in, as the priors
         self._map = bki_map
 
     @property
@@ -55,8 +54,7 @@ class MapView:
     def posterior(self, p):
         """(occupancy probability, its variance, state, class, observed) of the voxel holding p."""
         I, inside = voxel_index(p, self.inv_resolution, self.field_key_lo, self.bounds_lo, self.bounds_hi)
-        return index_posterior(self.counts, self.address, I, inside, self.bounds_lo, self.priors, self.free_thresh,
-                               self.occupied_thresh, self.var_thresh)
+        return index_posterior(self.counts, self.address, I, inside, self.bounds_lo, self.priors, self.state_rule)
 
     @ti.func
     def probability(self, p) -> ti.f32:
