@@ -4,69 +4,12 @@ import pytest
 from tibki import ConfigError, MapConfig
 from tibki.config_files import layer_configs
 
-# The parameter values of the original codes' published files (method file, then dataset file), as
-# ../shared/data/README.md lists them; semantic BKI's method file really has `free_thresh: free_thresh`.
-SBKI_METHOD = """block_depth: 3
-sf2: 10.0
-ell: 0.3
-prior: 0.001
-var_thresh: 0.09
-free_thresh: free_thresh
-occupied_thresh: 0.7
-"""
-SBKI_DATASET = """resolution: 0.1
-num_class: 4
-free_resolution: 0.5
-ds_resolution: 0.1
-scan_num: 12
-max_range: 8
-"""
-LA3DM_METHOD = """topic: /occupied_cells_vis_array
-resolution: 0.1
-block_depth: 3
-sf2: 1.0
-ell: 0.2
-free_resolution: 0.5
-ds_resolution: 0.1
-free_thresh: 0.3
-occupied_thresh: 0.7
-var_thresh: 100.0
-prior_A: 0.001
-prior_B: 0.001
-"""
-LA3DM_DATASET = """scan_num: 12
-max_range: 8
-min_z: 0
-max_z: 4.3
-original_size: false
-predict: false
-"""
-DBKI_DATASET = """resolution: 0.3
-num_class: 20
-ell: 0.6
-free_resolution: 100
-ds_resolution: 0.3
-scan_num: 100
-max_range: -1
-input_data_prefix: velodyne/
-spatiotemporal: true
-free_sample: false
-moving_classes: [0, 1, 3]
-flow_ell: 2.5
-flow_sf2: 100
-sequence_no: 1
-"""
-
-
-def write(tmp_path, name, text):
-    path = tmp_path / name
-    path.write_text(text)
-    return path
+from original_configs import DBKI_DATASET, LA3DM_DATASET, LA3DM_METHOD, SBKI_DATASET, SBKI_METHOD, write_config
 
 
 def test_semantic_bki_files_as_the_authors_ran_them(tmp_path):
-    layered = layer_configs([write(tmp_path, "semantic_bki.yaml", SBKI_METHOD),
-                             write(tmp_path, "sim_unstructured_annotated.yaml", SBKI_DATASET)])
+    layered = layer_configs([write_config(tmp_path, "semantic_bki.yaml", SBKI_METHOD),
+                             write_config(tmp_path, "sim_unstructured_annotated.yaml", SBKI_DATASET)])
     cfg = layered.config
     assert (cfg.num_class, cfg.resolution, cfg.sf2, cfg.ell, cfg.max_range) == (4, 0.1, 10.0, 0.3, 8)
     assert cfg.priors == [0.001] * 4 and cfg.class_priors == [0.001] * 4  # `prior`: every class
@@ -80,8 +23,8 @@ def test_semantic_bki_files_as_the_authors_ran_them(tmp_path):
 
 
 def test_bgkoctomap_files_keep_their_thresholds(tmp_path):
-    layered = layer_configs([write(tmp_path, "bgkoctomap.yaml", LA3DM_METHOD),
-                             write(tmp_path, "sim_structured.yaml", LA3DM_DATASET)])
+    layered = layer_configs([write_config(tmp_path, "bgkoctomap.yaml", LA3DM_METHOD),
+                             write_config(tmp_path, "sim_structured.yaml", LA3DM_DATASET)])
     cfg = layered.config
     assert (cfg.var_thresh, cfg.max_range, cfg.ell, cfg.free_margin) == (100.0, 8, 0.2, 0.0)
     assert cfg.resolved_state_rule == "thresholds"
@@ -90,16 +33,16 @@ def test_bgkoctomap_files_keep_their_thresholds(tmp_path):
 
 
 def test_dynamic_semantic_bki_file_says_the_map_is_static(tmp_path):
-    layered = layer_configs([write(tmp_path, "semantic_bki.yaml", SBKI_METHOD),
-                             write(tmp_path, "semantickitti.yaml", DBKI_DATASET)])
+    layered = layer_configs([write_config(tmp_path, "semantic_bki.yaml", SBKI_METHOD),
+                             write_config(tmp_path, "semantickitti.yaml", DBKI_DATASET)])
     assert layered.config.num_class == 20 and layered.config.priors == [0.001] * 20
     assert any("spatiotemporal" in line and "static" in line for line in layered.messages())
     assert {"moving_classes", "flow_ell", "flow_sf2", "input_data_prefix"} <= set(layered.not_used)
 
 
 def test_later_files_win_and_own_files_keep_tibki_defaults(tmp_path):
-    own = write(tmp_path, "own.yaml", MapConfig(ell=0.5).to_yaml())
-    override = write(tmp_path, "override.yaml", "resolution: 0.2\nell: 0.6\n")
+    own = write_config(tmp_path, "own.yaml", MapConfig(ell=0.5).to_yaml())
+    override = write_config(tmp_path, "override.yaml", "resolution: 0.2\nell: 0.6\n")
     layered = layer_configs([own, override])
     assert (layered.config.resolution, layered.config.ell) == (0.2, 0.6)
     assert layered.config.free_margin == MapConfig().free_margin and layered.messages() == []
@@ -114,7 +57,7 @@ def test_later_files_win_and_own_files_keep_tibki_defaults(tmp_path):
     ("a: [\n", "not valid YAML"),
 ])
 def test_bad_config_files_name_the_file_and_field(tmp_path, text, match):
-    path = write(tmp_path, "bad.yaml", text)
+    path = write_config(tmp_path, "bad.yaml", text)
     with pytest.raises(ConfigError, match=match) as info:
         layer_configs([path])
     assert "bad.yaml" in str(info.value) and "\n" not in str(info.value)
