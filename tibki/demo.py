@@ -84,9 +84,7 @@ def run_demo(outdir, size: str = "full", world_name: str = "default", seed: int 
     finally:
         occupancy.destroy()
         semantic.destroy()
-    import open3d as o3d
-
-    o3d.io.write_triangle_mesh(str(outdir / "world.ply"), world.mesh())
+    world.save_mesh(outdir / "world.ply")
     roc_figure({k: v for k, v in results.items() if k == "voxels" or not k.endswith("semantic")}, outdir / "roc.png")
     resolution = configs["tibki"].resolution
     half = int(np.ceil(world.half_size / resolution))

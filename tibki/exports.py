@@ -1,4 +1,4 @@
-"""Exports of a map's observed voxels: CSV, PLY (open3d), OctoMap .bt (pyoctomap), PNG (matplotlib)."""
+"""Exports of a map's observed voxels: CSV, PLY (trimesh), OctoMap .bt (pyoctomap), PNG (matplotlib)."""
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +13,7 @@ def check_export(fmt: str) -> None:
     """Raise ValueError naming the format, or the library it needs that is not installed."""
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}; choose one of {FORMATS}")
-    needs = {"ply": ("open3d", "matplotlib"), "bt": ("pyoctomap",), "ot": ("pyoctomap",), "png": ("matplotlib",)}
+    needs = {"ply": ("trimesh", "matplotlib"), "bt": ("pyoctomap",), "ot": ("pyoctomap",), "png": ("matplotlib",)}
     for module in needs.get(fmt, ()):
         try:
             __import__(module)
@@ -88,15 +88,16 @@ def _colors(table, color_by: str) -> np.ndarray:
 
 
 def to_ply(bki_map, path, color_by: str = "height") -> None:
-    """PLY point cloud of the occupied voxel centres, coloured by height, class or variance."""
-    import open3d as o3d
+    """Binary PLY point cloud of the occupied voxel centres, coloured by height, class or variance."""
+    import trimesh
 
     table = bki_map.extract()
     occupied = table.select(table.state == OCCUPIED)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(_xyz(occupied.centers)))
+    colors = np.zeros((0, 3), np.uint8)  # (0, 3): trimesh writes an empty cloud only with 3-channel colours
     if len(occupied):
-        cloud.colors = o3d.utility.Vector3dVector(_colors(occupied, color_by))
-    _write_by_name(path, lambda name: o3d.io.write_point_cloud(name, cloud), "open3d")
+        colors = np.round(255 * _colors(occupied, color_by)).astype(np.uint8)
+    data = trimesh.PointCloud(_xyz(occupied.centers), colors=colors).export(file_type="ply")
+    atomic_write(path, lambda handle: handle.write(data))
 
 
 def octree_of(bki_map):

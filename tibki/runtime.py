@@ -9,11 +9,10 @@ def taichi_initialized() -> bool:
     return ti.lang.impl.get_runtime().prog is not None
 
 
-def require_taichi() -> None:
-    """Raise a clear error when Taichi has not been initialised."""
+def require_taichi(before: str = "creating a map") -> None:
+    """Raise a clear error when Taichi has not been initialised (`before`: what needs it)."""
     if not taichi_initialized():
-        raise RuntimeError("Taichi is not initialised: call ti.init(arch=...) or tibki.init() "
-                           "before creating a map")
+        raise RuntimeError(f"Taichi is not initialised: call ti.init(arch=...) or tibki.init() before {before}")
 
 
 def init(arch: str = "cpu", threads: int = 0, **kwargs) -> None:

@@ -4,6 +4,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScanError
+from ..open3d_support import import_open3d
 from .pcd import natural_key
 from .poses import read_poses
 from .scan import Scan, ScanReader
@@ -39,7 +40,7 @@ class PointFolder(ScanReader):
                 points = data[:, :3].astype(np.float32)
                 labels = data[:, 3].astype(np.int64) if data.shape[1] == 4 else None
             else:
-                import open3d as o3d
+                o3d = import_open3d("PLY scans")
 
                 cloud = o3d.io.read_point_cloud(str(path))
                 points = np.asarray(cloud.points, dtype=np.float32)

@@ -1,4 +1,4 @@
-"""A spinning LiDAR cast against a World with open3d's RaycastingScene.
+"""A spinning LiDAR cast against a World's exact surfaces (World.raycast, a Taichi kernel).
 
 Beams × azimuth steps over a vertical field of view, maximum range, Gaussian range noise,
 random dropouts, and per-point class labels with an optional confusion rate (a noisy

@@ -1,9 +1,10 @@
-"""Procedural worlds of solid primitives with exact signed distances and open3d meshes.
+"""Procedural worlds of solid primitives with exact signed distances and exact ray casting.
 
 A world is a list of closed primitives — rotated boxes (ground slab, walls, boxes, ramps),
 vertical cylinders (poles) and spheres — each with a semantic class. Geometry is exact:
-`World.sdf` evaluates the primitives' analytic signed distances (negative inside), and the
-LiDAR casts rays against the same primitives as open3d meshes. A seed makes a world
+`World.sdf` evaluates the primitives' analytic signed distances (negative inside), and
+`World.raycast` intersects rays with the same analytic surfaces (a Taichi kernel, see
+raycast.py); meshes (trimesh) are only for viewing. A seed makes a world
 reproducible; `to_json` / `from_json` store one.
 """
 import json
@@ -14,12 +15,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TibkiError
+from .raycast import cast_rays, pack_primitives
 
 CLASS_NAMES = ("free", "ground", "wall", "box", "pole", "sphere", "ramp")
 NUM_CLASSES = len(CLASS_NAMES)  # free space is class 0
 GROUND, WALL, BOX, POLE, SPHERE, RAMP = range(1, NUM_CLASSES)
 KINDS = ("box", "cylinder", "sphere")
-MESH_RESOLUTION = 64  # segments of a sphere / cylinder mesh: ray hits within ~1.2e-3·radius of the exact surface
+MESH_RESOLUTION = 64  # segments of a sphere / cylinder in the viewing mesh (world.ply)
 
 
 @dataclass
@@ -74,19 +76,19 @@ class Primitive:
         return float(self.size[0])
 
     def mesh(self):
-        """This solid as a closed open3d TriangleMesh in the world frame."""
-        import open3d as o3d
+        """This solid as a closed trimesh.Trimesh in the world frame (MESH_RESOLUTION segments), for
+        viewing: ray casting uses the exact surfaces (tibki.sim.raycast)."""
+        import trimesh
 
         if self.kind == "sphere":
-            mesh = o3d.geometry.TriangleMesh.create_sphere(self.size[0], resolution=MESH_RESOLUTION)
+            mesh = trimesh.creation.uv_sphere(self.size[0], count=[MESH_RESOLUTION, MESH_RESOLUTION])
         elif self.kind == "cylinder":
-            mesh = o3d.geometry.TriangleMesh.create_cylinder(self.size[0], self.size[2], resolution=MESH_RESOLUTION)
+            mesh = trimesh.creation.cylinder(self.size[0], self.size[2], sections=MESH_RESOLUTION)
         else:
-            mesh = o3d.geometry.TriangleMesh.create_box(*self.size)
-            mesh.translate(-np.asarray(self.size) / 2)
-        mesh.rotate(self.rotation, center=(0, 0, 0))
-        mesh.translate(np.asarray(self.center, np.float64))
-        return mesh
+            mesh = trimesh.creation.box(extents=self.size)
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = self.rotation, self.center
+        return mesh.apply_transform(pose)
 
 
 @dataclass
@@ -97,7 +99,7 @@ class World:
     half_size: float
     name: str = "custom"
     seed: int = 0
-    _scene: object = field(default=None, init=False, repr=False, compare=False)
+    _packed: dict = field(default=None, init=False, repr=False, compare=False)  # primitives as ray-cast arrays
 
     @property
     def labels(self) -> np.ndarray:
@@ -126,44 +128,35 @@ class World:
             nearest[closer], nearest_abs[closer] = i, np.abs(distance[closer])
         return union, nearest
 
-    def scene(self):
-        """open3d RaycastingScene of all primitives (built once); geometry id i is primitive i."""
-        if self._scene is None:
-            import open3d as o3d
-
-            scene = o3d.t.geometry.RaycastingScene()
-            for i, primitive in enumerate(self.primitives):
-                geometry_id = scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(primitive.mesh()))
-                assert geometry_id == i
-            self._scene = scene
-        return self._scene
-
     def raycast(self, origins, directions):
-        """Distance to the first surface along each ray (inf when none) and that surface's class (0 when none)."""
-        import open3d as o3d
+        """Distance to the first surface along each ray (inf when none) and that surface's class (0 when none).
 
-        origins = np.broadcast_to(np.asarray(origins, np.float32), np.shape(directions))
-        rays = o3d.core.Tensor(np.hstack([origins, np.asarray(directions, np.float32)]).astype(np.float32))
-        hits = self.scene().cast_rays(rays)
-        distance = hits["t_hit"].numpy().astype(np.float64)
-        ids = hits["geometry_ids"].numpy().astype(np.int64)
-        hit = np.isfinite(distance) & (ids < len(self.primitives))
-        labels = np.zeros(len(distance), np.int32)
-        labels[hit] = self.labels[ids[hit]]
-        distance[~hit] = np.inf
+        Exact: rays meet the primitives' analytic surfaces (tibki.sim.raycast, a Taichi kernel).
+        """
+        if self._packed is None:
+            self._packed = pack_primitives(self.primitives)
+        distance, which = cast_rays(self._packed, origins, directions)
+        labels = np.where(which >= 0, self.labels[which], 0).astype(np.int32)
         return distance, labels
 
     def mesh(self):
-        """All primitives as one open3d TriangleMesh, coloured by class."""
+        """All primitives as one trimesh.Trimesh, faces coloured by class (tab10)."""
         import matplotlib
-        import open3d as o3d
+        import trimesh
 
-        out = o3d.geometry.TriangleMesh()
-        for primitive in self.primitives:
-            part = primitive.mesh()
-            part.paint_uniform_color(matplotlib.colormaps["tab10"](primitive.label % 10)[:3])
-            out += part
-        return out
+        parts = [primitive.mesh() for primitive in self.primitives]
+        colors = [np.tile(np.round(255 * np.array(matplotlib.colormaps["tab10"](p.label % 10))).astype(np.uint8),
+                          (len(part.faces), 1)) for p, part in zip(self.primitives, parts)]
+        mesh = trimesh.util.concatenate(parts)
+        mesh.visual.face_colors = np.vstack(colors)
+        return mesh
+
+    def save_mesh(self, path) -> None:
+        """Write mesh() as a binary PLY, atomically."""
+        from ..mapfile import atomic_write
+
+        data = self.mesh().export(file_type="ply")
+        atomic_write(path, lambda handle: handle.write(data))
 
     # --- files -------------------------------------------------------------------
     def to_json(self) -> str:
