@@ -1,4 +1,4 @@
-"""`tibki demo` end to end at a tiny size, `tibki eval` on what it wrote, and the baselines it runs."""
+"""`tibki demo` end to end at a tiny size (open3d unimportable, as on a bare machine), `tibki eval` on what it wrote, and the baselines it runs."""
 import json
 
 import numpy as np
@@ -9,19 +9,22 @@ import tibki
 from tibki.cli import app
 from tibki.evaluation import compare_maps, octomap_from_scans, scored_bki, scored_octomap, world_truth
 from tibki.sim import NUM_CLASSES, Lidar, loop_trajectory, make_world, simulate
+from without_open3d import run_cli_without_open3d
 
 runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory):
+    """The README's first command at the tiny size, on a bare machine: open3d cannot be imported."""
     out = tmp_path_factory.mktemp("demo")
-    result = runner.invoke(app, ["demo", "--size", "tiny", "-o", str(out)])
-    assert result.exit_code == 0, result.output
+    result = run_cli_without_open3d(["demo", "--size", "tiny", "--threads", "2", "-o", out])
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "Traceback" not in result.stderr and "fused tibki" in result.stdout
     return out
 
 
-def test_demo_writes_everything_and_beats_the_counting_baseline(demo_dir):
+def test_demo_without_open3d_writes_everything_and_beats_the_counting_baseline(demo_dir):
     for name in ("metrics.json", "world.json", "world.ply", "tibki.npz", "tibki-semantic.npz", "tibki-occupied.ply",
                  "tibki-semantic-occupied.ply", "roc.png", "topdown.png", "variance.png"):
         assert (demo_dir / name).stat().st_size > 0, name
@@ -32,6 +35,21 @@ def test_demo_writes_everything_and_beats_the_counting_baseline(demo_dir):
     assert results["tibki"]["auc"] > results["octomap"]["auc"]
     # the semantic map's occupancy marginal is the occupancy map
     assert results["tibki-semantic"]["auc"] == pytest.approx(results["tibki"]["auc"], abs=1e-4)
+    # scores like the tiny run with open3d's meshes (AUC 0.82, AUC∩ 0.97 on exact surfaces)
+    assert results["tibki"]["auc"] > 0.75 and results["tibki"]["auc_common"] > 0.93
+
+
+def test_demo_plys_hold_the_world_and_the_occupied_voxels(demo_dir):
+    import trimesh
+
+    world = make_world("yard", seed=0)
+    mesh = trimesh.load(demo_dir / "world.ply")
+    assert len(mesh.faces) > 1000 and mesh.visual.face_colors.shape == (len(mesh.faces), 4)
+    on_surface = np.min([np.abs(primitive.sdf(mesh.vertices)) for primitive in world.primitives], axis=0)
+    assert on_surface.max() < 1e-5      # every vertex on some primitive's surface (maybe inside another)
+    results = json.loads((demo_dir / "metrics.json").read_text())["results"]
+    cloud = trimesh.load(demo_dir / "tibki-occupied.ply")
+    assert len(cloud.vertices) == results["tibki"]["occupied_voxels"] > 0
 
 
 def test_eval_of_demo_maps_against_the_world_file_and_its_seed(demo_dir, tmp_path):

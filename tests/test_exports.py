@@ -33,13 +33,13 @@ def test_octomap_files_hold_the_map(small_map, tmp_path):
 
 
 def test_ply_has_every_occupied_voxel(small_map, tmp_path):
-    import open3d as o3d
+    import trimesh
 
     table = small_map.extract()
     for color_by in ("height", "variance", "class"):
         path = export_map(small_map, "ply", tmp_path / f"{color_by}.ply", color_by=color_by)
-        cloud = o3d.io.read_point_cloud(str(path))
-        assert len(cloud.points) == int(np.sum(table.state == OCCUPIED)) and cloud.has_colors()
+        cloud = trimesh.load(path)
+        assert len(cloud.vertices) == int(np.sum(table.state == OCCUPIED)) and cloud.colors.shape == (len(cloud.vertices), 4)
 
 
 def test_csv_rows_match_the_table(small_map, tmp_path):

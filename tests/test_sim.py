@@ -1,5 +1,4 @@
 """The simulator: exact ray hits, reproducible worlds, sensor effects, and datasets the readers take back."""
-import math
 
 import numpy as np
 import pytest
@@ -8,7 +7,7 @@ from tibki.errors import TibkiError
 from tibki.readers import KittiSequence, PcdFolder
 from tibki.sim import Lidar, Primitive, World, loop_trajectory, make_world, simulate, simulate_scan
 from tibki.sim.trajectory import pose_matrix
-from tibki.sim.world import GROUND, MESH_RESOLUTION, SPHERE
+from tibki.sim.world import BOX, GROUND, POLE, SPHERE
 
 CENTER, RADIUS = np.array([5.0, 1.0, 1.5]), 1.2
 
@@ -39,16 +38,12 @@ def test_ray_hits_equal_analytic_distances_to_plane_and_sphere(plane_and_sphere,
     t_plane = np.where(directions[:, 2] < 0, t_plane, np.inf)
     expected = np.minimum(t_plane, t_sphere)
     on_sphere = t_sphere < t_plane
-    grazing = (disc > 0) & (disc < 0.05 * RADIUS ** 2)  # tessellation matters most at the silhouette
     lands = origin[:2] + directions[:, :2] * np.where(np.isfinite(t_plane), t_plane, 0)[:, None]
-    plane = ~on_sphere & ~grazing & np.isfinite(t_plane) & np.all(np.abs(lands) < 29.0, axis=1)
-    np.testing.assert_allclose(distance[plane], expected[plane], rtol=1e-5, atol=1e-4)
-    sagitta = RADIUS * (1 - math.cos(math.pi / MESH_RESOLUTION))  # facets lie inside the sphere by at most this
-    sphere = on_sphere & ~grazing
-    assert sphere.sum() > 300
-    assert np.all(distance[sphere] >= expected[sphere] - 1e-4)
-    assert np.all(distance[sphere] <= expected[sphere] + 4 * sagitta)
-    assert np.all(labels[plane] == GROUND) and np.all(labels[sphere] == SPHERE)
+    plane = ~on_sphere & np.isfinite(t_plane) & np.all(np.abs(lands) < 29.0, axis=1)
+    assert on_sphere.sum() > 300 and plane.sum() > 300
+    # exact surfaces: no tessellation slack, only float32 rounding (at most a few µm at these ranges)
+    np.testing.assert_allclose(distance[plane | on_sphere], expected[plane | on_sphere], rtol=0, atol=2e-5)
+    assert np.all(labels[plane] == GROUND) and np.all(labels[on_sphere] == SPHERE)
 
 
 def test_rays_that_miss_return_inf_and_class_zero(plane_and_sphere):
@@ -60,7 +55,7 @@ def test_noise_free_scan_points_lie_on_the_world(plane_and_sphere):
     scan = simulate_scan(plane_and_sphere, Lidar(beams=8, azimuths=90, range_noise=0.0), pose_matrix(0, 0, 2, 0.3))
     sdf, nearest = plane_and_sphere.sdf(scan.points)
     assert len(scan.points) > 100
-    assert np.abs(sdf).max() < 4 * RADIUS * (1 - math.cos(math.pi / MESH_RESOLUTION)) + 1e-4
+    assert np.abs(sdf).max() < 1e-4
     np.testing.assert_array_equal(scan.labels, plane_and_sphere.labels[nearest])
 
 
@@ -118,3 +113,93 @@ def test_written_datasets_read_back(tmp_path):
         np.testing.assert_allclose(pcd.pose, scan.pose, atol=1e-9)
         world_points = kit.points @ kit.pose[:3, :3].T + kit.pose[:3, 3]
         np.testing.assert_allclose(world_points, scan.points, atol=1e-4)
+
+
+def test_one_box_in_front_of_the_sensor_by_hand():
+    """A 2 m cube whose near face is the plane x = 4, a second cube hidden behind it, and a third
+    cube 39 m behind the sensor, beyond the 30 m range. 3 beams (−10°, 0°, +10°) × 4 azimuths
+    (0°, 90°, 180°, 270°): only the three beams at azimuth 0 return, on the near face at
+    4 / cos(elevation); the one at 180° hits beyond range and the other six hit nothing."""
+    world = World([Primitive("box", (5.0, 0.0, 0.0), (2.0, 2.0, 2.0), BOX),
+                   Primitive("box", (8.0, 0.0, 0.0), (2.0, 3.0, 3.0), BOX),
+                   Primitive("box", (-40.0, 0.0, 0.0), (2.0, 2.0, 2.0), BOX)], 50.0)
+    lidar = Lidar(beams=3, azimuths=4, fov_up=10.0, fov_down=-10.0, range_noise=0.0, report_no_return=True)
+    scan = simulate_scan(world, lidar, np.eye(4))
+    assert len(scan.points) == 3 and len(scan.free_beams) == 9
+    np.testing.assert_allclose(scan.points[:, 0], 4.0, atol=1e-5)
+    elevation = np.radians([-10.0, 0.0, 10.0])
+    np.testing.assert_allclose(np.linalg.norm(scan.points, axis=1), 4.0 / np.cos(elevation), atol=1e-5)
+    np.testing.assert_array_equal(scan.labels, BOX)
+    distance, labels = world.raycast((0, 0, 0), lidar.directions())
+    assert np.isfinite(distance).sum() == 4 and np.isclose(distance[2::4][1], 39.0)  # 180°, 0° elevation
+    np.testing.assert_allclose(np.linalg.norm(scan.free_beams, axis=1), 30.0, rtol=1e-6)
+
+
+def test_tilted_solids_and_rays_from_inside():
+    """Rotated boxes and a tilted cylinder: every hit on the exact surface of the primitive whose
+    class it reports; a ray from inside a solid stops at its exit, as from inside a closed mesh."""
+    world = World([Primitive("box", (6.0, 1.0, 1.0), (1.0, 2.0, 3.0), BOX, yaw=0.6, pitch=0.4),
+                   Primitive("cylinder", (-5.0, 2.0, 1.0), (0.5, 0.5, 3.0), POLE, yaw=1.0, pitch=0.7),
+                   Primitive("sphere", (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), SPHERE)], 20.0)
+    rng = np.random.default_rng(3)
+    origin = np.array([0.0, -6.0, 1.0])
+    targets = np.vstack([prim.center + rng.uniform(-1.5, 1.5, (400, 3)) for prim in world.primitives])
+    directions = targets - origin
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    distance, labels = world.raycast(origin, directions)
+    hit = np.isfinite(distance)
+    assert 0.3 < hit.mean() < 0.95 and set(labels[hit]) == {BOX, POLE, SPHERE}
+    points = origin + directions[hit] * distance[hit, None]
+    sdf, nearest = world.sdf(points)
+    assert np.abs(sdf).max() < 2e-5
+    np.testing.assert_array_equal(labels[hit], world.labels[nearest])
+    # no surface before the first hit: the union's distance stays positive along every ray up to it
+    along = origin + directions[hit, None, :] * (distance[hit, None, None] * np.linspace(0, 0.999, 200)[:, None])
+    assert world.sdf(along.reshape(-1, 3))[0].min() > 0
+    inside, _ = world.raycast((0.3, 0.0, 0.0), [[1.0, 0, 0], [-1.0, 0, 0], [0, 0, 1.0]])
+    np.testing.assert_allclose(inside, [0.7, 1.3, np.sqrt(1 - 0.09)], atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["yard", "warehouse", "forest"])
+def test_scans_of_the_built_in_worlds_lie_on_their_exact_surfaces(name):
+    world = make_world(name, seed=2)
+    lidar = Lidar(beams=16, azimuths=360, range_noise=0.0)
+    scans = simulate(world, lidar, loop_trajectory(world, 2))
+    points = np.vstack([s.points for s in scans])
+    sdf, nearest = world.sdf(points)
+    assert len(points) > 0.5 * 2 * 16 * 360
+    assert np.abs(sdf).max() < 1e-4
+    assert np.mean(np.concatenate([s.labels for s in scans]) == world.labels[nearest]) > 0.999
+
+
+def _open3d_or_skip():
+    try:
+        import open3d
+    except (ImportError, OSError) as exc:  # not installed, or its wheel lacks libusb-1.0 on this machine
+        pytest.skip(f"open3d is not importable: {exc}")
+    return open3d
+
+
+def test_exact_casting_agrees_with_open3d_on_the_world_mesh():
+    """Where open3d imports: its RaycastingScene on the viewing mesh (64 segments) finds the same
+    surfaces; boxes agree exactly, curved ones within the tessellation's sagitta."""
+    o3d = _open3d_or_skip()
+    world = make_world("forest", seed=0)
+    scene = o3d.t.geometry.RaycastingScene()
+    for primitive in world.primitives:
+        mesh = primitive.mesh()
+        scene.add_triangles(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32))
+    pose = loop_trajectory(world, 1)[0]
+    directions = Lidar(beams=16, azimuths=512).directions() @ pose[:3, :3].T
+    rays = np.hstack([np.broadcast_to(pose[:3, 3], directions.shape), directions]).astype(np.float32)
+    mesh_hits = scene.cast_rays(o3d.core.Tensor(rays))
+    mesh_distance = mesh_hits["t_hit"].numpy().astype(np.float64)
+    mesh_id = mesh_hits["geometry_ids"].numpy().astype(np.int64)
+    distance, labels = world.raycast(pose[:3, 3], directions)
+    both = np.isfinite(distance) & np.isfinite(mesh_distance)
+    assert np.mean(np.isfinite(distance) == np.isfinite(mesh_distance)) > 0.995
+    same = both & (world.labels[np.minimum(mesh_id, len(world.primitives) - 1)] == labels)
+    assert same.sum() > 0.99 * both.sum()
+    flat = same & np.isin(labels, [GROUND, BOX])
+    np.testing.assert_allclose(mesh_distance[flat], distance[flat], atol=2e-4)
+    assert np.median(np.abs(mesh_distance[same] - distance[same])) < 1e-3

@@ -1,0 +1,54 @@
+"""A machine where open3d's wheel cannot load (no libusb-1.0): what still works, and the one line
+that names the system package where open3d is really needed (PLY scans)."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import tibki
+from tibki.errors import ScanError
+from tibki.exports import export_map
+from tibki.kernels.posterior import OCCUPIED
+from tibki.readers import PointFolder
+from without_open3d import LIBUSB_ERROR, block_open3d
+
+
+def test_ply_export_needs_no_open3d(make_map, monkeypatch, tmp_path, rng):
+    import trimesh
+
+    block_open3d(monkeypatch)
+    m = make_map(tibki.MapConfig(resolution=0.1))
+    m.insert_training(rng.uniform(0, 2, (400, 3)).astype(np.float32), np.ones(400, np.int64))
+    table = m.extract()
+    occupied = table.centers[table.state == OCCUPIED]
+    assert len(occupied) > 0
+    cloud = trimesh.load(export_map(m, "ply", tmp_path / "m.ply", color_by="class"))
+    np.testing.assert_allclose(_rows_sorted(np.asarray(cloud.vertices)), _rows_sorted(occupied), atol=1e-5)
+    empty = make_map(tibki.MapConfig(resolution=0.1))
+    export_map(empty, "ply", tmp_path / "empty.ply")
+    assert b"element vertex 0\n" in (tmp_path / "empty.ply").read_bytes()[:200]
+
+
+def _rows_sorted(points):
+    return points[np.lexsort(points.T)]
+
+
+def test_ply_scans_without_open3d_name_the_system_package(monkeypatch, tmp_path):
+    (tmp_path / "scans").mkdir()
+    (tmp_path / "scans" / "000.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")
+    (tmp_path / "poses.txt").write_text(" ".join(["1 0 0 0 0 1 0 0 0 0 1 0"]) + "\n")
+    block_open3d(monkeypatch)
+    folder = PointFolder(tmp_path / "scans", tmp_path / "poses.txt")
+    with pytest.raises(ScanError) as caught:
+        folder[0]
+    message = str(caught.value)
+    assert "\n" not in message and "000.ply" in message and LIBUSB_ERROR in message
+    assert "PLY scans need open3d" in message and "apt-get install libusb-1.0-0" in message
+
+
+def test_casting_rays_before_taichi_starts_says_so():
+    code = "import tibki.sim as sim; sim.make_world('yard').raycast((0, 0, 1), [[1.0, 0, 0]])"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0
+    assert "Taichi is not initialised: call ti.init(arch=...) or tibki.init() before casting rays" in result.stderr
