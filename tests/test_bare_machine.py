@@ -11,7 +11,8 @@ from tibki.errors import ScanError
 from tibki.exports import export_map
 from tibki.kernels.posterior import OCCUPIED
 from tibki.readers import PointFolder
-from without_open3d import LIBUSB_ERROR, block_open3d
+from tibki.ply import write_ply_points
+from without_open3d import LIBUSB_ERROR, block_open3d, open3d_or_skip
 
 
 def test_ply_export_needs_no_open3d(make_map, monkeypatch, tmp_path, rng):
@@ -28,6 +29,28 @@ def test_ply_export_needs_no_open3d(make_map, monkeypatch, tmp_path, rng):
     empty = make_map(tibki.MapConfig(resolution=0.1))
     export_map(empty, "ply", tmp_path / "empty.ply")
     assert b"element vertex 0\n" in (tmp_path / "empty.ply").read_bytes()[:200]
+
+
+def test_ply_points_keep_float64_coordinates_and_read_back(tmp_path):
+    import trimesh
+
+    xyz = np.array([[512345.05, 5403210.15, 251.35], [512345.15, 5403210.25, 251.45]])  # UTM-sized
+    rgb = np.array([[255, 0, 10], [0, 128, 255]], np.uint8)
+    write_ply_points(tmp_path / "p.ply", xyz, rgb)
+    cloud = trimesh.load(tmp_path / "p.ply")
+    np.testing.assert_array_equal(cloud.vertices, xyz)
+    np.testing.assert_array_equal(cloud.colors[:, :3], rgb)
+    with pytest.raises(ValueError, match="p.ply': 2 points but 1 colours"):
+        write_ply_points(tmp_path / "p.ply", xyz, rgb[:1])
+
+
+def test_ply_points_read_by_open3d_where_it_imports(tmp_path):
+    o3d = open3d_or_skip()
+    xyz, rgb = np.array([[1.5, -2.25, 3.0], [4.0, 5.0, 6.125]]), np.array([[255, 0, 0], [0, 0, 255]], np.uint8)
+    write_ply_points(tmp_path / "p.ply", xyz, rgb)
+    cloud = o3d.io.read_point_cloud(str(tmp_path / "p.ply"))
+    np.testing.assert_array_equal(np.asarray(cloud.points), xyz)
+    np.testing.assert_allclose(np.asarray(cloud.colors), rgb / 255.0)
 
 
 def _rows_sorted(points):

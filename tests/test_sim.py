@@ -8,6 +8,7 @@ from tibki.readers import KittiSequence, PcdFolder
 from tibki.sim import Lidar, Primitive, World, loop_trajectory, make_world, simulate, simulate_scan
 from tibki.sim.trajectory import pose_matrix
 from tibki.sim.world import BOX, GROUND, POLE, SPHERE
+from without_open3d import open3d_or_skip
 
 CENTER, RADIUS = np.array([5.0, 1.0, 1.5]), 1.2
 
@@ -172,18 +173,10 @@ def test_scans_of_the_built_in_worlds_lie_on_their_exact_surfaces(name):
     assert np.mean(np.concatenate([s.labels for s in scans]) == world.labels[nearest]) > 0.999
 
 
-def _open3d_or_skip():
-    try:
-        import open3d
-    except (ImportError, OSError) as exc:  # not installed, or its wheel lacks libusb-1.0 on this machine
-        pytest.skip(f"open3d is not importable: {exc}")
-    return open3d
-
-
 def test_exact_casting_agrees_with_open3d_on_the_world_mesh():
     """Where open3d imports: its RaycastingScene on the viewing mesh (64 segments) finds the same
     surfaces; boxes agree exactly, curved ones within the tessellation's sagitta."""
-    o3d = _open3d_or_skip()
+    o3d = open3d_or_skip()
     world = make_world("forest", seed=0)
     scene = o3d.t.geometry.RaycastingScene()
     for primitive in world.primitives:

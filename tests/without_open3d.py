@@ -29,6 +29,17 @@ def block_open3d(monkeypatch) -> None:
     monkeypatch.setattr(sys, "meta_path", [BlockOpen3d(), *sys.meta_path])
 
 
+def open3d_or_skip():
+    """The open3d module, or skip the test where it cannot be imported (not installed, or no libusb-1.0)."""
+    import pytest
+
+    try:
+        import open3d
+    except (ImportError, OSError) as exc:
+        pytest.skip(f"open3d is not importable: {exc}")
+    return open3d
+
+
 # the child refuses to run when open3d can still be imported, so a passing test cannot be vacuous
 CHILD = """
 import sys

@@ -1,10 +1,11 @@
-"""Exports of a map's observed voxels: CSV, PLY (trimesh), OctoMap .bt (pyoctomap), PNG (matplotlib)."""
+"""Exports of a map's observed voxels: CSV, PLY (numpy, tibki.ply), OctoMap .bt (pyoctomap), PNG (matplotlib)."""
 from pathlib import Path
 
 import numpy as np
 
 from .kernels.posterior import OCCUPIED, STATE_NAMES
 from .mapfile import atomic_write
+from .ply import write_ply_points
 
 FORMATS = ("csv", "ply", "bt", "ot", "png")
 
@@ -13,7 +14,7 @@ def check_export(fmt: str) -> None:
     """Raise ValueError naming the format, or the library it needs that is not installed."""
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}; choose one of {FORMATS}")
-    needs = {"ply": ("trimesh", "matplotlib"), "bt": ("pyoctomap",), "ot": ("pyoctomap",), "png": ("matplotlib",)}
+    needs = {"ply": ("matplotlib",), "bt": ("pyoctomap",), "ot": ("pyoctomap",), "png": ("matplotlib",)}
     for module in needs.get(fmt, ()):
         try:
             __import__(module)
@@ -88,16 +89,11 @@ def _colors(table, color_by: str) -> np.ndarray:
 
 
 def to_ply(bki_map, path, color_by: str = "height") -> None:
-    """Binary PLY point cloud of the occupied voxel centres, coloured by height, class or variance."""
-    import trimesh
-
+    """Binary PLY point cloud of the occupied voxel centres (float64), coloured by height, class or variance."""
     table = bki_map.extract()
     occupied = table.select(table.state == OCCUPIED)
-    colors = np.zeros((0, 3), np.uint8)  # (0, 3): trimesh writes an empty cloud only with 3-channel colours
-    if len(occupied):
-        colors = np.round(255 * _colors(occupied, color_by)).astype(np.uint8)
-    data = trimesh.PointCloud(_xyz(occupied.centers), colors=colors).export(file_type="ply")
-    atomic_write(path, lambda handle: handle.write(data))
+    colors = np.round(255 * _colors(occupied, color_by)) if len(occupied) else np.zeros((0, 3))
+    write_ply_points(path, _xyz(occupied.centers), colors.astype(np.uint8))
 
 
 def octree_of(bki_map):
