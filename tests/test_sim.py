@@ -196,3 +196,8 @@ def test_exact_casting_agrees_with_open3d_on_the_world_mesh():
     flat = same & np.isin(labels, [GROUND, BOX])
     np.testing.assert_allclose(mesh_distance[flat], distance[flat], atol=2e-4)
     assert np.median(np.abs(mesh_distance[same] - distance[same])) < 1e-3
+
+
+def test_a_world_without_primitives_returns_nothing():
+    distance, labels = World([], 10.0).raycast((0, 0, 1), [[1.0, 0, 0], [0, 0, -1.0]])
+    assert np.all(np.isinf(distance)) and np.all(labels == 0)

@@ -92,15 +92,23 @@ def _cast(origins: ti.types.ndarray(dtype=ti.f32, ndim=2), directions: ti.types.
         which[i] = best_index
 
 
+def _half_extents(primitive) -> tuple:
+    """Box: half edges; cylinder: radius, radius, half height; sphere: radius three times."""
+    x, y, z = primitive.size
+    if primitive.kind == "box":
+        return x / 2, y / 2, z / 2
+    if primitive.kind == "cylinder":
+        return x, y, z / 2
+    return x, y, z
+
+
 def pack_primitives(primitives) -> dict:
-    """The primitives as the kernel's arrays: centres, body-to-world rotations (row-major 3×3),
-    half extents (box: half edges; cylinder: radius, radius, half height; sphere: radius ×3), kinds."""
+    """The primitives as the kernel's float32 arrays: centres, body-to-world rotations (row-major
+    3×3), half extents, and kind codes."""
     codes = {"box": BOX, "cylinder": CYLINDER, "sphere": SPHERE}
-    halves = [np.asarray(p.size, np.float64) / (2 if p.kind == "box" else 1) for p in primitives]
-    halves = [h if p.kind != "cylinder" else np.array([h[0], h[1], h[2] / 2]) for p, h in zip(primitives, halves)]
     return {"centers": np.array([p.center for p in primitives], np.float32).reshape(-1, 3),
             "rotations": np.array([p.rotation.reshape(9) for p in primitives], np.float32).reshape(-1, 9),
-            "halves": np.array(halves, np.float32).reshape(-1, 3),
+            "halves": np.array([_half_extents(p) for p in primitives], np.float32).reshape(-1, 3),
             "kinds": np.array([codes[p.kind] for p in primitives], np.int32)}
 
 

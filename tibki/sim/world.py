@@ -136,7 +136,8 @@ class World:
         if self._packed is None:
             self._packed = pack_primitives(self.primitives)
         distance, which = cast_rays(self._packed, origins, directions)
-        labels = np.where(which >= 0, self.labels[which], 0).astype(np.int32)
+        labels = np.zeros(len(which), np.int32)
+        labels[which >= 0] = self.labels[which[which >= 0]]
         return distance, labels
 
     def mesh(self):
