@@ -126,9 +126,10 @@ def test_point_folder_with_poses(tmp_path, rng, layout):
 
 
 def test_ply_folder(tmp_path, rng):
-    import open3d as o3d
-
     from tibki.readers import PointFolder
+    from without_open3d import open3d_or_skip
+
+    o3d = open3d_or_skip()  # PLY scans are read with open3d, which a machine without libusb-1.0 cannot import
 
     pts = rng.random((15, 3))
     o3d.io.write_point_cloud(str(tmp_path / "s0.ply"), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)))
