@@ -181,7 +181,8 @@ def test_exact_casting_agrees_with_open3d_on_the_world_mesh():
     scene = o3d.t.geometry.RaycastingScene()
     for primitive in world.primitives:
         mesh = primitive.mesh()
-        scene.add_triangles(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32))
+        scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                            o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
     pose = loop_trajectory(world, 1)[0]
     directions = Lidar(beams=16, azimuths=512).directions() @ pose[:3, :3].T
     rays = np.hstack([np.broadcast_to(pose[:3, 3], directions.shape), directions]).astype(np.float32)
