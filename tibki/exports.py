@@ -1,10 +1,11 @@
-"""Exports of a map's observed voxels: CSV, PLY (open3d), OctoMap .bt (pyoctomap), PNG (matplotlib)."""
+"""Exports of a map's observed voxels: CSV, PLY (numpy, tibki.ply), OctoMap .bt (pyoctomap), PNG (matplotlib)."""
 from pathlib import Path
 
 import numpy as np
 
 from .kernels.posterior import OCCUPIED, STATE_NAMES
 from .mapfile import atomic_write
+from .ply import write_ply_points
 
 FORMATS = ("csv", "ply", "bt", "ot", "png")
 
@@ -13,7 +14,7 @@ def check_export(fmt: str) -> None:
     """Raise ValueError naming the format, or the library it needs that is not installed."""
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}; choose one of {FORMATS}")
-    needs = {"ply": ("open3d", "matplotlib"), "bt": ("pyoctomap",), "ot": ("pyoctomap",), "png": ("matplotlib",)}
+    needs = {"ply": ("matplotlib",), "bt": ("pyoctomap",), "ot": ("pyoctomap",), "png": ("matplotlib",)}
     for module in needs.get(fmt, ()):
         try:
             __import__(module)
@@ -88,15 +89,11 @@ def _colors(table, color_by: str) -> np.ndarray:
 
 
 def to_ply(bki_map, path, color_by: str = "height") -> None:
-    """PLY point cloud of the occupied voxel centres, coloured by height, class or variance."""
-    import open3d as o3d
-
+    """Binary PLY point cloud of the occupied voxel centres (float64), coloured by height, class or variance."""
     table = bki_map.extract()
     occupied = table.select(table.state == OCCUPIED)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(_xyz(occupied.centers)))
-    if len(occupied):
-        cloud.colors = o3d.utility.Vector3dVector(_colors(occupied, color_by))
-    _write_by_name(path, lambda name: o3d.io.write_point_cloud(name, cloud), "open3d")
+    colors = np.round(255 * _colors(occupied, color_by)) if len(occupied) else np.zeros((0, 3))
+    write_ply_points(path, _xyz(occupied.centers), colors.astype(np.uint8))
 
 
 def octree_of(bki_map):
