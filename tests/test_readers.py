@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from pypcd4 import Encoding
 
-from tibki import MapConfig, ScanError
+from tibki import InputWarning, MapConfig, ScanError
 from tibki.readers import PcdFolder
 from tibki.readers.pcd import quaternion_pose
 
@@ -217,3 +217,96 @@ def test_pcd_cut_at_a_whole_point_is_still_an_error(tmp_path):
     (tmp_path / "scan.pcd").write_bytes(data[:header + 12 * 40])  # 40 whole points of 100
     with pytest.raises(ScanError, match="holds 40 points where its header says 100"):
         PcdFolder.read(tmp_path / "scan.pcd")
+
+
+def ascii_pcd(path, rows, fields="x y z label", types="F F F U", points=None, viewpoint="0 0 0 1 0 0 0"):
+    """An ASCII PCD file with the given data lines (strings) and header, as other writers make them."""
+    count = len(fields.split())
+    points = len(rows) if points is None else points
+    header = (f"# .PCD v0.7\nVERSION 0.7\nFIELDS {fields}\nSIZE {' '.join(['4'] * count)}\nTYPE {types}\n"
+              f"COUNT {' '.join(['1'] * count)}\nWIDTH {points}\nHEIGHT 1\nVIEWPOINT {viewpoint}\n"
+              f"POINTS {points}\nDATA ascii\n")
+    path.write_text(header + "".join(row + "\n" for row in rows))
+    return path
+
+
+def test_pcd_lines_with_undeclared_tokens_are_read_by_the_header_with_one_warning(tmp_path):
+    rows = ["1 2 3 1 -1", "4 5 6 2", "7 8 9 3 -1 extra", "1.5 2.5 3.5 1 -1"]
+    path = ascii_pcd(tmp_path / "extra.pcd", rows)
+    with pytest.warns(InputWarning) as caught:
+        scan = PcdFolder.read(path)
+    assert len(caught) == 1
+    assert "extra.pcd" in str(caught[0].message) and "3 of 4 data lines" in str(caught[0].message)
+    np.testing.assert_array_equal(scan.points, [[1, 2, 3], [4, 5, 6], [7, 8, 9], [1.5, 2.5, 3.5]])
+    assert scan.labels.tolist() == [1, 2, 3, 1]
+
+
+def test_pcd_line_with_too_few_tokens_names_file_and_line(tmp_path):
+    path = ascii_pcd(tmp_path / "short.pcd", ["1 2 3 1", "4 5 6 2", "7 8 3"])
+    with pytest.raises(ScanError, match=r"short.pcd' line 14: 3 values where the header declares 4"):
+        PcdFolder.read(path)
+    path = ascii_pcd(tmp_path / "word.pcd", ["1 2 3 1", "4 five 6 2"])
+    with pytest.raises(ScanError, match=r"word.pcd' line 13: a value is not a number"):
+        PcdFolder.read(path)
+
+
+def test_bad_pcd_headers_and_fields_are_named(tmp_path):
+    (tmp_path / "empty.pcd").write_bytes(b"")
+    with pytest.raises(ScanError, match="empty.pcd' is empty"):
+        PcdFolder.read(tmp_path / "empty.pcd")
+    path = ascii_pcd(tmp_path / "nan_view.pcd", ["1 2 3 1"], viewpoint="nan 0 0 1 0 0 0")
+    with pytest.raises(ScanError, match="nan_view.pcd': VIEWPOINT must be finite"):
+        PcdFolder.read(path)
+    path = ascii_pcd(tmp_path / "float_label.pcd", ["1 2 3 1", "1 2 3 2.5"], types="F F F F")
+    with pytest.raises(ScanError, match="float_label.pcd': field 'label' must hold integers ≥ 0, point 1 has 2.5"):
+        PcdFolder.read(path)
+    path = ascii_pcd(tmp_path / "negative_label.pcd", ["1 2 3 -2"], types="F F F I")
+    with pytest.raises(ScanError, match="negative_label.pcd': field 'label' must hold integers ≥ 0"):
+        PcdFolder.read(path)
+    path = ascii_pcd(tmp_path / "no_z.pcd", ["1 2 1"], fields="x y label", types="F F U")
+    with pytest.raises(ScanError, match=r"no_z.pcd' lacks field\(s\) \['z'\]"):
+        PcdFolder.read(path)
+    (tmp_path / "types.pcd").write_text("FIELDS x y z\nSIZE 4 4 4\nTYPE F F\nPOINTS 0\nDATA ascii\n")
+    with pytest.raises(ScanError, match="types.pcd': TYPE has 2 entries for the 3 FIELDS"):
+        PcdFolder.read(tmp_path / "types.pcd")
+    (tmp_path / "nodata.pcd").write_text("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 0\n")
+    with pytest.raises(ScanError, match="nodata.pcd' has no DATA line"):
+        PcdFolder.read(tmp_path / "nodata.pcd")
+
+
+def test_pcd_with_more_points_than_its_header_is_not_called_truncated(tmp_path):
+    path = ascii_pcd(tmp_path / "more.pcd", ["1 2 3 1", "4 5 6 2", "7 8 9 3"], points=2)
+    with pytest.raises(ScanError, match="more.pcd' holds more data than its header declares: 3 data lines "
+                                        "where POINTS says 2") as error:
+        PcdFolder.read(path)
+    assert "truncated" not in str(error.value)
+    path = ascii_pcd(tmp_path / "fewer.pcd", ["1 2 3 1"], points=2)
+    with pytest.raises(ScanError, match="fewer.pcd' holds 1 points where its header says 2: the file is truncated"):
+        PcdFolder.read(path)
+    points = np.arange(30, dtype=np.float32).reshape(10, 3)
+    write_pcd(tmp_path / "binary.pcd", points, (0, 0, 0, 1, 0, 0, 0))
+    data = (tmp_path / "binary.pcd").read_bytes()
+    (tmp_path / "padded.pcd").write_bytes(data + bytes(4096))  # PCL pads its binary files with zeros
+    np.testing.assert_array_equal(PcdFolder.read(tmp_path / "padded.pcd").points, points)
+    (tmp_path / "longer.pcd").write_bytes(data + points[:2].tobytes())
+    with pytest.raises(ScanError, match="longer.pcd' holds more data than its header declares: 144 bytes") as error:
+        PcdFolder.read(tmp_path / "longer.pcd")
+    assert "truncated" not in str(error.value)
+
+
+def test_shared_semantic_bki_pcds_read_with_their_fifth_token():
+    import re
+
+    from conftest import require_data
+
+    folder = PcdFolder(require_data("sim_unstructured_annotated"))
+    assert len(folder) == 12
+    seen = set()
+    for path in folder.files:
+        declared = int(re.search(rb"^POINTS (\d+)", path.read_bytes(), re.M).group(1))
+        with pytest.warns(InputWarning, match=f"{path.name}': {declared} of {declared} data lines"):
+            scan = PcdFolder.read(path)
+        assert len(scan.points) == len(scan.labels) == declared
+        assert np.isfinite(scan.points).all() and set(scan.labels.tolist()) <= {1, 2, 3}
+        seen |= set(scan.labels.tolist())
+    assert seen == {1, 2, 3}

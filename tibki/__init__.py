@@ -16,7 +16,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "MapConfig": "config", "PRESETS": "config", "preset": "config",
     "ConfigError": "errors", "ExtentError": "errors", "MapFileError": "errors", "ScanError": "errors",
-    "TibkiError": "errors",
+    "TibkiError": "errors", "InputWarning": "errors",
     "FREE": "kernels.posterior", "OCCUPIED": "kernels.posterior", "STATE_NAMES": "kernels.posterior",
     "UNKNOWN": "kernels.posterior",
     "BKIMap": "map", "init": "runtime", "taichi_initialized": "runtime",

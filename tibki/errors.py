@@ -19,3 +19,8 @@ class ExtentError(ScanError):
 
 class MapFileError(TibkiError):
     """A map file is missing, truncated, of another version, or not a tibki map."""
+
+
+class InputWarning(UserWarning):
+    """Input that tibki reads anyway, but not as it stands (extra tokens, bad records skipped, …);
+    each message names the file and says what was done."""

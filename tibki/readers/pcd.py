@@ -1,8 +1,8 @@
 """Folders of PCD files as the original BGKOctoMap data uses them.
 
 Points are in the world frame; the sensor pose is the VIEWPOINT header (tx ty tz qw qx qy qz).
-An optional per-point field `label` becomes the scan's labels. Read with pypcd4 (ascii,
-binary and binary_compressed).
+An optional per-point field `label` (integers ≥ 0) becomes the scan's labels. The file format
+itself (ascii, binary and binary_compressed) is read by pcd_file.
 """
 import re
 from pathlib import Path
@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScanError
+from .pcd_file import read_pcd
 from .poses import quaternion_matrix
 from .scan import Scan, ScanReader
 
@@ -45,22 +46,30 @@ class PcdFolder(ScanReader):
     @staticmethod
     def read(path) -> Scan:
         """One PCD file as a world-frame Scan; a bad file raises ScanError naming it."""
-        from pypcd4 import PointCloud
-
         path = Path(path)
-        try:
-            cloud = PointCloud.from_path(path)
-            fields = list(cloud.fields)
-            data = cloud.numpy()
-        except Exception as exc:  # pypcd4 raises many types for corrupt files
-            raise ScanError(f"cannot read PCD file '{path}': {exc}") from None
-        if len(data) != cloud.metadata.points:  # pypcd4 reads a cut file whose rest is whole points
-            raise ScanError(f"PCD file '{path}' holds {len(data)} points where its header says "
-                            f"{cloud.metadata.points}: the file is truncated")
-        missing = [f for f in "xyz" if f not in fields]
+        header, data = read_pcd(path)
+        missing = [f for f in "xyz" if f not in header.fields]
         if missing:
-            raise ScanError(f"PCD file '{path}' lacks field(s) {missing}; it has {fields}")
-        points = data[:, [fields.index(f) for f in "xyz"]].astype(np.float32)
-        labels = data[:, fields.index("label")].astype(np.int64) if "label" in fields else None
-        return Scan(points=points, pose=quaternion_pose(cloud.metadata.viewpoint), labels=labels,
+            raise ScanError(f"PCD file '{path}' lacks field(s) {missing}; it has {header.fields}")
+        points = np.column_stack([_scalar_field(path, data, f) for f in "xyz"]).astype(np.float32)
+        labels = _labels(path, _scalar_field(path, data, "label")) if "label" in header.fields else None
+        return Scan(points=points, pose=quaternion_pose(header.viewpoint), labels=labels,
                     world_frame=True, source=str(path))
+
+
+def _scalar_field(path, data: np.ndarray, name: str) -> np.ndarray:
+    values = data[name]
+    if values.ndim != 1:
+        raise ScanError(f"PCD file '{path}': field {name!r} must have COUNT 1, it has {values.shape[1]}")
+    return values
+
+
+def _labels(path, values: np.ndarray) -> np.ndarray:
+    """The label field as int64, refused unless every value is a finite integer ≥ 0."""
+    bad = ~np.isfinite(values) | (values < 0) | (values != np.floor(values)) if values.dtype.kind == "f" \
+        else values < 0
+    if np.any(bad):
+        index = int(np.argmax(bad))
+        raise ScanError(f"PCD file '{path}': field 'label' must hold integers ≥ 0, point {index} has "
+                        f"{values[index]} ({int(bad.sum())} such points)")
+    return values.astype(np.int64)
