@@ -63,9 +63,11 @@ def test_kitti_sequence_brings_camera_poses_to_the_lidar_frame(tmp_path, rng):
     assert len(seq) == 2 and not seq[1].world_frame
     np.testing.assert_allclose(seq[1].pose, lidar_poses[1], atol=1e-9)
     np.testing.assert_allclose(seq[0].points, scans[0])
-    (tmp_path / "00" / "velodyne" / "000001.bin").write_bytes(b"\0" * 10)
-    with pytest.raises(ScanError, match="000001.bin.*truncated"):
-        seq[1]
+    for size in (10, 18, 16 * 30 - 4):  # 18 bytes is 4 whole floats, yet no whole point
+        (tmp_path / "00" / "velodyne" / "000001.bin").write_bytes(b"\0" * size)
+        with pytest.raises(ScanError, match=f"000001.bin' is truncated or not a KITTI scan: {size} bytes is not "
+                                            "a whole number of 16-byte points"):
+            seq[1]
 
 
 def test_semantic_kitti_maps_labels_and_drops_unlabelled(tmp_path, rng):
@@ -94,17 +96,103 @@ def test_carmen_log_hits_and_no_return_beams(tmp_path):
     records = [(ranges, (1.0, 2.0, np.pi / 2), 10.5), (np.full(5, 3.0), (0.0, 0.0, 0.0), 11.0)]
     for compress in (False, True):
         path = write_carmen_log(tmp_path / ("log.gz" if compress else "log.txt"), records, compress)
-        log = CarmenLog(path, no_return=81.0)
+        log = CarmenLog(path, no_return="free", no_return_value=81.0)
         assert len(log) == 2
         scan = log[0]
         assert len(scan.points) == 4 and len(scan.free_beams) == 1 and scan.timestamp == 10.5
         np.testing.assert_allclose(scan.points[0], [1.0 + 2.0, 2.0], atol=1e-6)  # bearing −90° of heading +90°
         np.testing.assert_allclose(scan.free_beams[0], [1.0, 2.0 + 81.83], atol=1e-4)
-    (tmp_path / "bad.txt").write_text("FLASER 3 1.0 2.0\n")
-    with pytest.raises(ScanError, match="bad.txt' line 1"):
-        CarmenLog(tmp_path / "bad.txt")
+        np.testing.assert_allclose(CarmenLog(path, no_return="free:5", no_return_value=81.0)[0].free_beams[0],
+                                   [1.0, 2.0 + 5.0], atol=1e-5)
+        skipped = CarmenLog(path, no_return="skip", no_return_value=81.0)[0]
+        assert len(skipped.points) == 4 and skipped.free_beams is None
+    for bad in ("free:0", "free:-3", "free:x", "drop", "skip:4"):
+        with pytest.raises(ScanError, match="no-return policy must be skip, free or free:<metres>"):
+            CarmenLog(path, no_return=bad)
 
 
+def log_records(rng, scans, no_return_every=0, beams=180):
+    """(ranges, pose, stamp) records of genuine ranges 0.5 … 20 m, every n-th beam at 81.83 when asked."""
+    records = []
+    for i in range(scans):
+        ranges = np.round(rng.uniform(0.5, 20.0, beams), 2)
+        if no_return_every:
+            ranges[i % no_return_every::no_return_every] = 81.83
+        records.append((ranges, (0.1 * i, 0.0, 0.0), float(i)))
+    return records
+
+
+def test_carmen_no_return_value_only_where_the_log_has_one(tmp_path, rng):
+    from dataset_writers import write_carmen_log
+    from tibki.readers import CarmenLog
+
+    with_code = CarmenLog(write_carmen_log(tmp_path / "code.log", log_records(rng, 10, no_return_every=15)))
+    assert with_code.no_return == 81.83
+    assert with_code.summary()["no_return"] == {"value": 81.83, "readings": 120, "policy": "skip"}
+    assert sum(len(scan.points) for scan in with_code) == 10 * 180 - 120  # no-return beams are not hits
+    plain = log_records(rng, 10)
+    longest = max(r.max() for r, _, _ in plain)
+    log = CarmenLog(write_carmen_log(tmp_path / "plain.log", plain), no_return="free")
+    assert log.no_return is None and log.summary()["no_return"]["readings"] == 0
+    assert sum(len(scan.points) for scan in log) == 10 * 180  # its longest genuine hits stay hits
+    assert all(scan.free_beams is None or len(scan.free_beams) == 0 for scan in log)
+    assert np.isclose(max(np.linalg.norm(s.points - s.origin, axis=1).max() for s in log), longest, atol=1e-4)
+    standing = log_records(rng, 40)  # a robot standing still reads its longest range at one bearing
+    for ranges, _, _ in standing:
+        ranges[90] = 25.0
+    assert CarmenLog(write_carmen_log(tmp_path / "standing.log", standing)).no_return is None
+
+
+def test_carmen_bad_records_raise_or_are_left_out(tmp_path, rng):
+    from dataset_writers import write_carmen_log
+    from tibki.readers import CarmenLog
+
+    path = write_carmen_log(tmp_path / "bad.log", log_records(rng, 6, beams=10))
+    lines = path.read_text().splitlines()
+    lines[3] = lines[3].replace("FLASER 10", "FLASER 12", 1)  # more readings announced than follow
+    lines[5] = "FLASER 10 1 2 3"
+    lines[6] = lines[6].replace(" 0.0 0.0 ", " nan 0.0 ", 1)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ScanError, match="bad.log' line 4: malformed FLASER record: a value is not a number"):
+        CarmenLog(path)
+    with pytest.warns(InputWarning, match="bad.log': left out 3 bad laser record.s., the first at line 4"):
+        log = CarmenLog(path, on_bad_record="skip")
+    assert len(log) == 3 and log.summary()["bad_records"] == {"count": 3, "first_line": 4}
+    assert [scan.timestamp for scan in log] == [0.0, 2.0, 5.0]
+    path.write_text("FLASER 3 1.0 2.0\nFLASER x\n")
+    with pytest.raises(ScanError, match="bad.log' has no usable FLASER/RLASER record; 2 bad .first: line 1."):
+        CarmenLog(path, on_bad_record="skip")
+    with pytest.raises(ScanError, match="bad.log' line 1"):
+        CarmenLog(path)
+    with pytest.raises(ScanError, match="on_bad_record"):
+        CarmenLog(path, on_bad_record="ignore")
+
+
+def test_carmen_truncated_gzip_keeps_the_records_before_the_cut(tmp_path, rng):
+    import gzip
+
+    from dataset_writers import write_carmen_log
+    from tibki.readers import CarmenLog
+
+    records = log_records(rng, 200, beams=30)
+    path = write_carmen_log(tmp_path / "log.gz", records, compress=True)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.gz"
+    cut.write_bytes(data[:len(data) // 2])
+    with pytest.raises(ScanError, match="cut.gz' is cut short or damaged after line"):
+        CarmenLog(cut)
+    with pytest.warns(InputWarning, match="cut.gz' is cut short or damaged after line .*; using the .* records"):
+        log = CarmenLog(cut, on_bad_record="skip")
+    assert 0 < len(log) < 200
+    whole = gzip.decompress(data).decode().splitlines()[2:]  # the records the cut file still holds whole
+    for index in (0, len(log) - 1):
+        assert log.records[index][2] == records[index][2]
+        np.testing.assert_allclose(log.records[index][0], records[index][0], atol=1e-3)
+    assert whole[len(log) - 1].startswith("FLASER")
+    tiny = tmp_path / "tiny.gz"
+    tiny.write_bytes(data[:30])
+    with pytest.raises(ScanError, match="tiny.gz' has no usable FLASER/RLASER record"):
+        CarmenLog(tiny, on_bad_record="skip")
 @pytest.mark.parametrize("layout", ["kitti", "tum"])
 def test_point_folder_with_poses(tmp_path, rng, layout):
     from tibki.readers import PointFolder
@@ -177,9 +265,12 @@ def test_shared_intel_log():
     from conftest import require_data
     from tibki.readers import CarmenLog
 
-    log = CarmenLog(require_data("intel", "intel-corrected.log.gz"))
-    assert len(log) == 910
-    assert sum(len(scan.free_beams) for scan in log) == 4172
+    path = require_data("intel", "intel-corrected.log.gz")
+    log = CarmenLog(path)
+    assert len(log) == 910 and log.no_return == 81.83
+    assert log.summary()["no_return"] == {"value": 81.83, "readings": 4172, "policy": "skip"}
+    assert sum(len(scan.points) for scan in log) == 910 * 180 - 4172
+    assert sum(len(scan.free_beams) for scan in CarmenLog(path, no_return="free")) == 4172
 
 
 def test_ros2_bag_with_odometry(tmp_path):
@@ -310,3 +401,100 @@ def test_shared_semantic_bki_pcds_read_with_their_fifth_token():
         assert np.isfinite(scan.points).all() and set(scan.labels.tolist()) <= {1, 2, 3}
         seen |= set(scan.labels.tolist())
     assert seen == {1, 2, 3}
+
+
+def test_returns_at_the_sensor_origin_are_dropped_and_counted(tmp_path, rng, make_map):
+    from dataset_writers import write_kitti_sequence
+    from tibki.readers import PointFolder, Scan, open_dataset
+
+    points = (rng.random((40, 3)) * 5 + 1).astype(np.float32)
+    points[[3, 17, 18]] = 0.0  # invalid returns as many drivers write them
+    points[5] = [0.0, 0.0, 2.0]  # on an axis, a real return
+    raw = np.arange(40) % 2 * 30 + 10  # classes 10 and 40
+    pose = np.eye(4)
+    pose[:3, 3] = [4.0, -2.0, 1.0]
+    write_kitti_sequence(tmp_path / "08", [points], pose[None], np.eye(4), labels=[raw])
+    label_map = tmp_path / "map.yaml"
+    label_map.write_text("learning_map:\n  10: 1\n  40: 2\n")
+    scan = open_dataset(tmp_path / "08", label_map=label_map)[0]
+    keep = np.ones(40, bool)
+    keep[[3, 17, 18]] = False
+    assert scan.dropped_sensor_origin == 3
+    np.testing.assert_array_equal(scan.points, points[keep])
+    assert scan.labels.tolist() == (raw[keep] // 30 + 1).tolist()  # labels stay with their points
+    stats = scan.insert_into(make_map(MapConfig(num_class=3)))
+    assert stats.points_in == 40 and stats.dropped_sensor_origin == 3 and stats.hits > 0
+    folder = tmp_path / "npy"
+    folder.mkdir()
+    np.save(folder / "s_1.npy", points)
+    np.savetxt(folder / "poses.txt", [pose[:3].reshape(-1)])
+    assert PointFolder(folder)[0].dropped_sensor_origin == 3
+    world = Scan(points=points + pose[:3, 3].astype(np.float32), pose=pose)  # world frame: at the origin itself
+    assert world.dropped_sensor_origin == 3 and len(world.points) == 37
+
+
+def test_scan_errors_name_their_source(make_map):
+    from tibki.readers import Scan
+
+    scan = Scan(points=np.ones((4, 3), np.float32), pose=np.eye(4), labels=np.array([1, 2, 9, 1]),
+                source="scans/scan_7.pcd")
+    with pytest.raises(ScanError, match=r"^scans/scan_7.pcd: labels must lie in 1 … 3"):
+        scan.insert_into(make_map(MapConfig(num_class=4)))
+    only_invalid = Scan(points=np.zeros((5, 3), np.float32), pose=np.eye(4), world_frame=False, source="000042.bin")
+    with pytest.raises(ScanError, match="^000042.bin: points is empty"):
+        only_invalid.insert_into(make_map(MapConfig()))
+
+
+def run_fuse(*args):
+    from typer.testing import CliRunner
+
+    from tibki.cli import app
+
+    return CliRunner().invoke(app, ["fuse", *map(str, args), "--no-progress"])
+
+
+def test_cli_no_return_switch_and_bad_carmen_records(tmp_path, rng):
+    import json
+
+    from dataset_writers import write_carmen_log
+
+    path = write_carmen_log(tmp_path / "log.txt", log_records(rng, 4, no_return_every=6, beams=120))
+    summaries = {}
+    for policy in ("skip", "free", "free:2"):
+        result = run_fuse(path, "-o", tmp_path / policy, "--resolution", "0.5", "--no-return", policy)
+        assert result.exit_code == 0, result.output
+        summaries[policy] = json.loads((tmp_path / policy / "summary.json").read_text())
+        assert summaries[policy]["no_return"] == {"value": 81.83, "readings": 80, "policy": policy}
+    samples = {p: s["training_points"] for p, s in summaries.items()}  # 80 beams: none, 2 m, 81.83 m of free space
+    assert samples["skip"] < samples["free:2"] < samples["free"]
+    assert summaries["skip"]["voxels_by_state"]["free"] < summaries["free"]["voxels_by_state"]["free"]
+    result = run_fuse(path, "-o", tmp_path / "x", "--no-return", "free:far")
+    assert result.exit_code == 2 and "error: no-return policy must be skip, free or free:<metres>" in result.output
+    (tmp_path / "pcd").mkdir()
+    result = run_fuse(tmp_path / "pcd", "-o", tmp_path / "y", "--format", "pcd", "--no-return", "free")
+    assert result.exit_code == 2 and "error: --no-return is for CARMEN logs" in result.output
+    lines = path.read_text().splitlines()
+    lines[3] = "FLASER 120 1 2 3"
+    path.write_text("\n".join(lines) + "\n")
+    result = run_fuse(path, "-o", tmp_path / "raise")
+    assert result.exit_code == 2 and "log.txt' line 4:" in result.output and "--on-error skip" in result.output
+    result = run_fuse(path, "-o", tmp_path / "skip", "--on-error", "skip")
+    assert result.exit_code == 0, result.output
+    assert "warning: CARMEN log" in result.output and "left out 1 bad laser record(s), the first at line 4" \
+        in result.output
+    summary = json.loads((tmp_path / "skip" / "summary.json").read_text())
+    assert summary["scans_fused"] == 3 and summary["bad_records"] == {"count": 1, "first_line": 4}
+
+
+def test_cli_counts_sensor_origin_returns(tmp_path, rng):
+    import json
+
+    from dataset_writers import write_kitti_sequence
+
+    scans = [(rng.random((300, 3)) * 6 - 3).astype(np.float32) for _ in range(2)]
+    scans[1][:25] = 0.0
+    write_kitti_sequence(tmp_path / "00", scans, np.tile(np.eye(4), (2, 1, 1)))
+    result = run_fuse(tmp_path / "00", "-o", tmp_path / "out", "--resolution", "0.5")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["points_in"] == 600 and summary["points_dropped"]["sensor_origin"] == 25

@@ -28,6 +28,16 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+def _show_warnings_as_lines() -> None:
+    """Python warnings (a reader's InputWarning, …) as one line `warning: ...` each on stderr."""
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        typer.secho(f"warning: {message}", fg=typer.colors.YELLOW, err=True)
+
+    warnings.showwarning = show
+
+
 def _scan_indices(count: int, scans: Optional[str], stride: int) -> list:
     start, stop = 0, count
     if scans:
@@ -59,6 +69,10 @@ def fuse(
     label_map: Optional[Path] = typer.Option(None, help="SemanticKITTI label-map YAML (learning_map)"),
     labels: Optional[str] = typer.Option(None, help="SemanticKITTI label folder: labels or predictions"),
     poses: Optional[Path] = typer.Option(None, help="poses file of a PLY/NPY folder (KITTI or TUM)"),
+    no_return: Optional[str] = typer.Option(None, "--no-return",
+                                            help="CARMEN beams without a return: skip (default), free (free "
+                                                 "space up to the no-return range, cut at max-range) or "
+                                                 "free:<metres>"),
     resolution: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
     sf2: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
     ell: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
@@ -97,6 +111,7 @@ def fuse(
     from tibki.exports import check_export
     from tibki.readers import detect_format, open_dataset
 
+    _show_warnings_as_lines()
     exports = [e for e in export.split(",") if e]
     for name in exports:  # before fusing, not after
         try:
@@ -105,7 +120,11 @@ def fuse(
             _fail(str(exc))
     try:
         fmt = fmt or detect_format(dataset)
-        reader = open_dataset(dataset, fmt, label_map=label_map, labels=labels, poses=poses)
+        if no_return is not None and fmt != "carmen":
+            _fail(f"--no-return is for CARMEN logs; '{dataset}' is read as {fmt}")
+        reader_options = dict(label_map=label_map, labels=labels, poses=poses, no_return=no_return,
+                              on_bad_record=on_error.value)
+        reader = open_dataset(dataset, fmt, **reader_options)
         base = tibki.MapConfig.from_yaml(config) if config else (tibki.preset(preset) if preset else tibki.MapConfig())
         values = dict(resolution=resolution, sf2=sf2, ell=ell, free_resolution=free_resolution,
                       ds_resolution=ds_resolution, max_range=max_range, free_thresh=free_thresh,
@@ -132,7 +151,7 @@ def fuse(
             _fail(f"--chunk-size must be ≥ 1, got {chunk_size}")
         from tibki.cli_dask import fuse_with_dask
 
-        fuse_with_dask(dataset, fmt, dict(label_map=label_map, labels=labels, poses=poses), indices, cfg, outdir,
+        fuse_with_dask(dataset, fmt, reader_options, indices, cfg, outdir,
                        exports, workers, scheduler, chunk_size, tile_size, on_error.value, threads, progress, started)
         return
     _start_taichi(arch, threads)
@@ -175,7 +194,7 @@ def fuse(
     bki_map.save(outdir / "map.npz")
     summary = pipeline.write_run_outputs(outdir, bki_map, cfg, report, exports, outdir / "map.npz", started,
                                          dataset=str(dataset), format=fmt, scans=len(indices), arch=arch,
-                                         threads=threads)
+                                         threads=threads, **reader.summary())
     pipeline.clear_checkpoint(outdir)
     bki_map.destroy()
     typer.echo(f"{report.scans_fused} scans, {report.points_in} points → {summary['voxels']} voxels "

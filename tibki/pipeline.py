@@ -18,6 +18,7 @@ from .map import BKIMap
 from .mapfile import atomic_write
 
 CHECKPOINT_STATE = "checkpoint.json"
+NO_DROPS = {"nonfinite": 0, "out_of_extent": 0, "max_range": 0, "sensor_origin": 0}
 
 
 @dataclass
@@ -26,7 +27,7 @@ class FuseReport:
 
     scans_fused: int = 0
     points_in: int = 0
-    points_dropped: dict = field(default_factory=lambda: {"nonfinite": 0, "out_of_extent": 0, "max_range": 0})
+    points_dropped: dict = field(default_factory=lambda: dict(NO_DROPS))
     training_points: int = 0
     seconds_fuse: float = 0.0
     skipped: list = field(default_factory=list)  # {"scan": i, "source": ..., "error": ...}
@@ -38,6 +39,7 @@ class FuseReport:
         self.points_dropped["nonfinite"] += stats.dropped_nonfinite
         self.points_dropped["out_of_extent"] += stats.dropped_out_of_extent
         self.points_dropped["max_range"] += stats.dropped_max_range
+        self.points_dropped["sensor_origin"] += stats.dropped_sensor_origin
         self.training_points += stats.training_points
 
     def combine(self, other: "FuseReport") -> "FuseReport":
@@ -57,7 +59,7 @@ class FuseReport:
     def from_dict(cls, values: dict) -> "FuseReport":
         """Inverse of to_dict (for resuming)."""
         return cls(scans_fused=values["scans_fused"], points_in=values["points_in"],
-                   points_dropped=dict(values["points_dropped"]), training_points=values["training_points"],
+                   points_dropped={**NO_DROPS, **values["points_dropped"]}, training_points=values["training_points"],
                    seconds_fuse=values["seconds_fuse"], skipped=list(values["skipped_scans"]))
 
 

@@ -24,6 +24,7 @@ class ScanStats:
     dropped_nonfinite: int = 0
     dropped_out_of_extent: int = 0
     dropped_max_range: int = 0
+    dropped_sensor_origin: int = 0  # returns at the sensor itself (see readers.Scan)
     hits: int = 0
     free: int = 0
     free_beams: int = 0  # beams without a return, used as free space only
@@ -37,7 +38,8 @@ class ScanStats:
         """Counts by name."""
         return {"points_in": self.points_in, "dropped_nonfinite": self.dropped_nonfinite,
                 "dropped_out_of_extent": self.dropped_out_of_extent,
-                "dropped_max_range": self.dropped_max_range, "hits": self.hits, "free": self.free,
+                "dropped_max_range": self.dropped_max_range,
+                "dropped_sensor_origin": self.dropped_sensor_origin, "hits": self.hits, "free": self.free,
                 "free_beams": self.free_beams}
 
 

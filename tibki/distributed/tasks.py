@@ -87,7 +87,7 @@ def training_chunk(spec: DatasetSpec, indices, config, tile_voxels, on_error: st
     bki_map = BKIMap(config)
 
     def collect(scan):
-        training = bki_map.training_from_scan(**scan.map_arguments(bki_map), out_of_extent="drop")
+        training = scan.training_set(bki_map, out_of_extent="drop")
         points.append(training.points)
         labels.append(training.labels)
         return training.stats

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..errors import ScanError
 from .bag import RosBag
-from .carmen import CarmenLog
+from .carmen import DEFAULT_NO_RETURN, CarmenLog
 from .kitti import KittiSequence
 from .pcd import PcdFolder
 from .point_folder import PointFolder
@@ -44,7 +44,8 @@ def detect_format(path) -> str:
 
 def open_dataset(path, fmt: str = None, **options):
     """A reader for the dataset at path. Options: label_map, labels ("labels"/"predictions"),
-    poses (PLY/NPY folders), cloud_topic / pose_topic (bags)."""
+    poses (PLY/NPY folders), cloud_topic / pose_topic (bags), no_return ("skip", "free",
+    "free:R") and on_bad_record ("raise", "skip") (CARMEN logs)."""
     fmt = fmt or detect_format(path)
     if fmt not in FORMATS:
         raise ScanError(f"unknown dataset format {fmt!r}; choose one of {FORMATS}")
@@ -55,7 +56,8 @@ def open_dataset(path, fmt: str = None, **options):
     if fmt == "semantickitti":
         return KittiSequence(path, labels=options.get("labels") or "labels", label_map=options.get("label_map"))
     if fmt == "carmen":
-        return CarmenLog(path)
+        return CarmenLog(path, no_return=options.get("no_return") or DEFAULT_NO_RETURN,
+                         on_bad_record=options.get("on_bad_record") or "raise")
     if fmt == "bag":
         return RosBag(path, cloud_topic=options.get("cloud_topic"), pose_topic=options.get("pose_topic"))
     return PointFolder(path, poses=options.get("poses"))

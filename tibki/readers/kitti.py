@@ -48,6 +48,21 @@ def read_label_map(path) -> np.ndarray:
     return table
 
 
+def read_velodyne_bin(path) -> np.ndarray:
+    """(N, 3) float32 x y z of a KITTI velodyne .bin (float32 x y z intensity per point); a size
+    that is not whole points (16 bytes each) is an error naming the file."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size % 16:
+            raise ScanError(f"KITTI scan '{path}' is truncated or not a KITTI scan: {size} bytes is not a whole "
+                            f"number of 16-byte points (float32 x y z intensity)")
+        raw = np.fromfile(path, dtype=np.float32)
+    except OSError as exc:
+        raise ScanError(f"cannot read KITTI scan '{path}': {exc.strerror or exc}") from None
+    return raw.reshape(-1, 4)[:, :3]
+
+
 class KittiSequence(ScanReader):
     """Scans of one KITTI odometry sequence, in the LiDAR frame with their LiDAR poses.
 
@@ -83,10 +98,7 @@ class KittiSequence(ScanReader):
 
     def __getitem__(self, index: int) -> Scan:
         path = self.files[index]
-        raw = np.fromfile(path, dtype=np.float32)
-        if raw.size % 4:
-            raise ScanError(f"KITTI scan '{path}' is truncated: {raw.size} floats is not a multiple of 4")
-        points = raw.reshape(-1, 4)[:, :3]
+        points = read_velodyne_bin(path)
         labels = None
         if self.labels is not None:
             label_path = self.folder / self.labels / (path.stem + ".label")

@@ -4,6 +4,9 @@ from typing import Optional
 
 import numpy as np
 
+from ..errors import TibkiError
+from ..scan_input import drop_sensor_origin
+
 
 @dataclass
 class Scan:
@@ -13,6 +16,10 @@ class Scan:
     pose: (dim+1)×(dim+1) sensor-to-world transform; labels: (N,) ints or None;
     timestamp: seconds; source: where it came from (file name), for error messages;
     free_beams: ends of beams that returned nothing, used as free space only.
+
+    Points exactly at the sensor origin ((0, 0, 0) in the sensor frame, the invalid returns of
+    many drivers) are no surface: every Scan leaves them out when it is made and counts them in
+    dropped_sensor_origin, which its map statistics report (ScanStats.dropped_sensor_origin).
     """
 
     points: np.ndarray
@@ -22,6 +29,13 @@ class Scan:
     world_frame: bool = True
     source: str = ""
     free_beams: Optional[np.ndarray] = None  # ends of beams without a return (same frame as points)
+    dropped_sensor_origin: int = 0
+
+    def __post_init__(self):
+        self.points = np.asarray(self.points)
+        origin = self.origin if self.world_frame else None
+        self.points, self.labels, count = drop_sensor_origin(self.points, self.labels, origin)
+        self.dropped_sensor_origin += count
 
     @property
     def origin(self) -> np.ndarray:
@@ -38,7 +52,25 @@ class Scan:
 
     def insert_into(self, bki_map, **kwargs):
         """Fuse this scan into a map; returns its ScanStats."""
-        return bki_map.insert_scan(**self.map_arguments(bki_map), **kwargs)
+        return self._counted(lambda: bki_map.insert_scan(**self.map_arguments(bki_map), **kwargs))
+
+    def training_set(self, bki_map, **kwargs):
+        """The TrainingSet bki_map.training_from_scan makes of this scan, without touching the map."""
+        return self._counted(lambda: bki_map.training_from_scan(**self.map_arguments(bki_map), **kwargs))
+
+    def _counted(self, make):
+        """make()'s ScanStats (or TrainingSet) with the points this Scan dropped counted in; an
+        input error names the scan's source."""
+        try:
+            result = make()
+        except TibkiError as exc:
+            if self.source and self.source not in str(exc):
+                raise type(exc)(f"{self.source}: {exc}") from None
+            raise
+        stats = getattr(result, "stats", result)
+        stats.points_in += self.dropped_sensor_origin
+        stats.dropped_sensor_origin += self.dropped_sensor_origin
+        return result
 
 
 class ScanReader:
@@ -55,3 +87,7 @@ class ScanReader:
     def source_of(self, index: int) -> str:
         """Where scan `index` comes from (its file), for messages."""
         return str(self.files[index])
+
+    def summary(self) -> dict:
+        """What the reader decided about the dataset, for a run's summary.json (nothing by default)."""
+        return {}
