@@ -20,7 +20,8 @@ from tibki.readers import CarmenLog
 DEFAULT_LOG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "intel" / "intel-corrected.log.gz"
 
 # name, kernel, grid size (m), ℓ (m). Free samples every grid size up to one grid size short of the
-# hit (free_margin: the cell of the hit gets no free mass), beams without a return free up to 20 m.
+# hit (free_margin: the cell of the hit gets no free mass); beams without a return are skipped (the CARMEN
+# reader's default, chosen in benchmarks/results/no_return_intel-corrected.md).
 MODELS = [("csm_0.135", "counting", 0.135, 0.135), ("bki_0.135", "sparse", 0.135, 0.3),
           ("bki_0.27", "sparse", 0.27, 0.6), ("bki_0.5", "sparse", 0.5, 1.0)]
 

@@ -213,8 +213,20 @@ def test_point_folder_with_poses(tmp_path, rng, layout):
         assert folder[1].timestamp == 1.5
 
 
+def test_ply_folder_without_open3d_is_a_clear_error(tmp_path, monkeypatch):
+    import sys
+
+    from tibki.readers import PointFolder
+
+    (tmp_path / "s0.ply").write_text("ply\n")
+    np.savetxt(tmp_path / "poses.txt", [np.eye(4)[:3].reshape(-1)])
+    monkeypatch.setitem(sys.modules, "open3d", None)  # as where its wheel cannot load
+    with pytest.raises(ScanError, match="reading PLY scan '.*s0.ply' needs open3d, which cannot be imported"):
+        PointFolder(tmp_path)[0]
+
+
 def test_ply_folder(tmp_path, rng):
-    import open3d as o3d
+    o3d = pytest.importorskip("open3d", exc_type=ImportError)
 
     from tibki.readers import PointFolder
 

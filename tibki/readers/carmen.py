@@ -71,7 +71,7 @@ class NoReturn:
         return "free" if self.length is None else f"free:{self.length:g}"
 
 
-DEFAULT_NO_RETURN = "skip"  # chosen on the Intel log: see README ("CARMEN no-return readings")
+DEFAULT_NO_RETURN = "skip"  # chosen on the Intel log: benchmarks/results/no_return_intel-corrected.md
 
 
 def detect_no_return(ranges: np.ndarray) -> Optional[float]:
@@ -194,8 +194,9 @@ class CarmenLog(ScanReader):
         """The no-return value (detected or given, None when the log has none), how many readings
         have it, the policy, and the bad records left out."""
         readings = int((self._all_ranges() >= self.no_return).sum()) if self.no_return is not None else 0
+        first_bad = self.bad_lines[0] if self.bad_lines else None
         return {"no_return": {"value": self.no_return, "readings": readings, "policy": str(self.policy)},
-                "bad_records": {"count": len(self.bad_lines), "first_line": self.bad_lines[0] if self.bad_lines else None}}
+                "bad_records": {"count": len(self.bad_lines), "first_line": first_bad}}
 
     def source_of(self, index: int) -> str:
         """The log and record of scan `index`."""

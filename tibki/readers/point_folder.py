@@ -39,8 +39,11 @@ class PointFolder(ScanReader):
                 points = data[:, :3].astype(np.float32)
                 labels = data[:, 3].astype(np.int64) if data.shape[1] == 4 else None
             else:
-                import open3d as o3d
-
+                try:
+                    import open3d as o3d
+                except (ImportError, OSError) as exc:  # e.g. its wheel's libusb-1.0.so.0 missing
+                    raise ScanError(f"reading PLY scan '{path}' needs open3d, which cannot be imported here "
+                                    f"({exc}); save the scans as .npy instead, or install what it names") from None
                 cloud = o3d.io.read_point_cloud(str(path))
                 points = np.asarray(cloud.points, dtype=np.float32)
                 if len(points) == 0:
