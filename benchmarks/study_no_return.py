@@ -25,13 +25,24 @@ import tibki
 from tibki.kernels.posterior import FREE, OCCUPIED, UNKNOWN
 from tibki.readers import CarmenLog
 
-DEFAULT_LOG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "intel" / "intel-corrected.log.gz"
 POLICIES = ("free", "free:1", "free:2", "free:3", "free:5", "free:10")
+
+
+def lecture_example():
+    """examples/intel_mapping_lecture.py as a module (its log path and model parameters)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "intel_mapping_lecture.py"
+    spec = importlib.util.spec_from_file_location("intel_mapping_lecture", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+LECTURE = lecture_example()
 CONFIGS = {
     "fuse defaults, 0.135 m": tibki.MapConfig(dim=2, resolution=0.135),
-    "lecture BKI, 0.135 m": tibki.MapConfig(dim=2, kernel="sparse", resolution=0.135, ell=0.3, free_resolution=0.135,
-                                            free_margin=0.135, ds_resolution=-1, max_range=20.0, prior_A=0.01,
-                                            prior_B=0.01, var_thresh=0.05),
+    "lecture BKI, 0.135 m": LECTURE.model_config("sparse", 0.135, 0.3),
 }
 PALETTE = {FREE: (255, 255, 255), OCCUPIED: (0, 0, 0), UNKNOWN: (150, 150, 150)}
 UNOBSERVED, LOST = (216, 226, 236), (220, 30, 30)
@@ -104,7 +115,8 @@ def table(results: dict) -> str:
     for name, rows in results["configs"].items():
         walls = rows["skip"]["walls"]
         lines += [f"### {name}", "", f"{walls} voxels are occupied in the hits-only map (`skip`).", "",
-                  "| policy | stay occupied | turn free | turn unknown | voxels | free voxels | voxels beyond hits-only |",
+                  "| policy | stay occupied | turn free | turn unknown | voxels | free voxels "
+                  "| voxels beyond hits-only |",
                   "|---|---|---|---|---|---|---|"]
         for policy, row in rows.items():
             lines.append(f"| `{policy}` | {row['occupied']} ({100 * row['occupied'] / walls:.1f} %) | {row['free']} | "
@@ -116,7 +128,7 @@ def table(results: dict) -> str:
 def main(args=None) -> int:
     """Run the study on one log; returns an exit code."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("log", nargs="?", default=str(DEFAULT_LOG))
+    parser.add_argument("log", nargs="?", default=str(LECTURE.DEFAULT_LOG))
     parser.add_argument("-o", "--outdir", default="benchmarks/results")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--scans", type=int, default=0, help="use only the first N scans (0: all)")

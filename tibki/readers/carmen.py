@@ -147,8 +147,8 @@ class CarmenLog(ScanReader):
 
     def _bad(self, number: int, reason: str) -> None:
         if self.on_bad_record == "raise":
-            raise ScanError(f"CARMEN log '{self.path}' line {number}: {reason} (skip bad records with "
-                            f"--on-error skip)")
+            raise ScanError(f"CARMEN log '{self.path}' line {number}: {reason} (--on-error skip, or "
+                            f"on_bad_record='skip', leaves bad records out)")
         self.bad_lines.append(number)
 
     def _read(self):
@@ -173,7 +173,8 @@ class CarmenLog(ScanReader):
             where = f"after line {number}" if number else "at its start"
             message = f"CARMEN log '{self.path}' is cut short or damaged {where} ({cut})"
             if self.on_bad_record == "raise":
-                raise ScanError(f"{message}; --on-error skip uses the {len(records)} records before it")
+                raise ScanError(f"{message}; --on-error skip (on_bad_record='skip') uses the {len(records)} "
+                                f"records before it")
             self._warnings.append(f"{message}; using the {len(records)} records before it")
         if self.bad_lines:
             self._warnings.append(f"CARMEN log '{self.path}': left out {len(self.bad_lines)} bad laser record(s), "

@@ -5,7 +5,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import TibkiError
-from ..scan_input import drop_sensor_origin
+from ..scan_input import drop_sensor_origin, host_array
 
 
 @dataclass
@@ -32,7 +32,7 @@ class Scan:
     dropped_sensor_origin: int = 0
 
     def __post_init__(self):
-        self.points = np.asarray(self.points)
+        self.points = host_array(self.points)
         origin = self.origin if self.world_frame else None
         self.points, self.labels, count = drop_sensor_origin(self.points, self.labels, origin)
         self.dropped_sensor_origin += count
