@@ -462,7 +462,7 @@ def test_cli_no_return_switch_and_bad_carmen_records(tmp_path, rng):
     path = write_carmen_log(tmp_path / "log.txt", log_records(rng, 4, no_return_every=6, beams=120))
     summaries = {}
     for policy in ("skip", "free", "free:2"):
-        result = run_fuse(path, "-o", tmp_path / policy, "--resolution", "0.5", "--no-return", policy)
+        result = run_fuse(path, "-o", tmp_path / policy, "--resolution", "0.5", "--ell", "0.6", "--no-return", policy)
         assert result.exit_code == 0, result.output
         summaries[policy] = json.loads((tmp_path / policy / "summary.json").read_text())
         assert summaries[policy]["no_return"] == {"value": 81.83, "readings": 80, "policy": policy}
@@ -495,7 +495,7 @@ def test_cli_counts_sensor_origin_returns(tmp_path, rng):
     scans = [(rng.random((300, 3)) * 6 - 3).astype(np.float32) for _ in range(2)]
     scans[1][:25] = 0.0
     write_kitti_sequence(tmp_path / "00", scans, np.tile(np.eye(4), (2, 1, 1)))
-    result = run_fuse(tmp_path / "00", "-o", tmp_path / "out", "--resolution", "0.5")
+    result = run_fuse(tmp_path / "00", "-o", tmp_path / "out", "--resolution", "0.5", "--ell", "0.6")
     assert result.exit_code == 0, result.output
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["points_in"] == 600 and summary["points_dropped"]["sensor_origin"] == 25
