@@ -81,3 +81,22 @@ def test_merge_of_maps_with_other_origins(make_map):
     pb, _ = b.training_points()
     pm, _ = merged.training_points()
     np.testing.assert_allclose(pm, np.concatenate([pb, pb]), atol=1e-4)
+
+
+def write_float64_pcd(path, points, origin):
+    """An ASCII PCD with F 8 coordinates (as a georeferenced export writes them)."""
+    header = (f"VERSION 0.7\nFIELDS x y z\nSIZE 8 8 8\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {len(points)}\nHEIGHT 1\n"
+              f"VIEWPOINT {origin[0]!r} {origin[1]!r} {origin[2]!r} 1 0 0 0\nPOINTS {len(points)}\nDATA ascii\n")
+    path.write_text(header + "\n".join(" ".join(repr(float(v)) for v in row) for row in points) + "\n")
+
+
+def test_readers_keep_float64_coordinates(tmp_path):
+    """A PCD's F 8 coordinates reach the map as float64: float32 would put them 0.5 m apart at 5·10⁶ m."""
+    from tibki.readers import PcdFolder
+
+    points = np.array([[500000.123, 5000000.456, 10.25], [500001.987, 5000001.654, 11.5]])
+    write_float64_pcd(tmp_path / "scan_1.pcd", points, (500000.0, 5000000.0, 1.5))
+    scan = PcdFolder(tmp_path)[0]
+    assert scan.points.dtype == np.float64
+    np.testing.assert_array_equal(scan.points, points)
+    np.testing.assert_array_equal(scan.origin, [500000.0, 5000000.0, 1.5])

@@ -21,6 +21,13 @@ def host_array(values) -> np.ndarray:
     return np.asarray(values)
 
 
+def file_coordinates(values) -> np.ndarray:
+    """Coordinates as a reader keeps them: float64 where the file holds float64 (world coordinates far
+    from the origin need it; the map subtracts its origin before float32), float32 otherwise."""
+    values = np.asarray(values)
+    return values.astype(np.float64 if values.dtype == np.float64 else np.float32, copy=False)
+
+
 def as_points(points, dim: int, name: str = "points") -> np.ndarray:
     """(N, dim) float array from array-like input; raises ScanError on wrong shape or dtype."""
     array = host_array(points)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScanError
+from ..scan_input import file_coordinates
 from .poses import quaternion_matrix
 from .scan import Scan, ScanReader
 
@@ -46,7 +47,7 @@ def cloud_to_numpy(msg, source: str):
         dtype = np.dtype(FIELD_DTYPES[f.datatype]).newbyteorder(">" if msg.is_bigendian else "<")
         return rows[:, f.offset:f.offset + dtype.itemsize].copy().view(dtype).reshape(-1)
 
-    points = np.column_stack([column(a) for a in "xyz"]).astype(np.float32)
+    points = file_coordinates(np.column_stack([column(a) for a in "xyz"]))
     labels = column("label").astype(np.int64) if "label" in fields else None
     return points, labels
 

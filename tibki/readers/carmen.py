@@ -212,6 +212,6 @@ class CarmenLog(ScanReader):
             beam_lengths[no_return] = np.minimum(ranges[no_return], self.policy.length)
         ends = np.column_stack([x + beam_lengths * np.cos(bearings), y + beam_lengths * np.sin(bearings)])
         pose = np.array([[np.cos(theta), -np.sin(theta), x], [np.sin(theta), np.cos(theta), y], [0, 0, 1.0]])
-        free_beams = ends[no_return].astype(np.float32) if self.policy.free else None
-        return Scan(points=ends[~no_return].astype(np.float32), pose=pose, timestamp=timestamp,
+        free_beams = ends[no_return] if self.policy.free else None  # float64: world coordinates
+        return Scan(points=ends[~no_return], pose=pose, timestamp=timestamp,
                     world_frame=True, source=self.source_of(index), free_beams=free_beams)

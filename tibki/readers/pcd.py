@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScanError
+from ..scan_input import file_coordinates
 from .pcd_file import read_pcd
 from .poses import quaternion_matrix
 from .scan import Scan, ScanReader
@@ -51,7 +52,7 @@ class PcdFolder(ScanReader):
         missing = [f for f in "xyz" if f not in header.fields]
         if missing:
             raise ScanError(f"PCD file '{path}' lacks field(s) {missing}; it has {header.fields}")
-        points = np.column_stack([_scalar_field(path, data, f) for f in "xyz"]).astype(np.float32)
+        points = file_coordinates(np.column_stack([_scalar_field(path, data, f) for f in "xyz"]))
         labels = _labels(path, _scalar_field(path, data, "label")) if "label" in header.fields else None
         return Scan(points=points, pose=quaternion_pose(header.viewpoint), labels=labels,
                     world_frame=True, source=str(path))

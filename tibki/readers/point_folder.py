@@ -4,6 +4,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ScanError
+from ..scan_input import file_coordinates
 from ..open3d_support import import_open3d
 from .pcd import natural_key
 from .poses import read_poses
@@ -37,13 +38,13 @@ class PointFolder(ScanReader):
                 data = np.load(path, allow_pickle=False)
                 if data.ndim != 2 or data.shape[1] not in (3, 4):
                     raise ScanError(f"NPY scan '{path}' must be N×3 or N×4 (x y z [label]), got {data.shape}")
-                points = data[:, :3].astype(np.float32)
+                points = file_coordinates(data[:, :3])
                 labels = data[:, 3].astype(np.int64) if data.shape[1] == 4 else None
             else:
                 o3d = import_open3d("PLY scans")
 
                 cloud = o3d.io.read_point_cloud(str(path))
-                points = np.asarray(cloud.points, dtype=np.float32)
+                points = np.asarray(cloud.points, dtype=np.float64)  # open3d keeps float64
                 if len(points) == 0:
                     raise ScanError(f"PLY scan '{path}' holds no points (or is not a readable PLY file)")
         except (OSError, ValueError) as exc:

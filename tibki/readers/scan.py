@@ -12,7 +12,8 @@ from ..scan_input import drop_sensor_origin, host_array
 class Scan:
     """One range scan.
 
-    points: (N, dim) float32, in the world frame when `world_frame`, else in the sensor frame;
+    points: (N, dim) float32, or float64 where the file holds it, in the world frame when `world_frame`,
+    else in the sensor frame;
     pose: (dim+1)×(dim+1) sensor-to-world transform; labels: (N,) ints or None;
     timestamp: seconds; source: where it came from (file name), for error messages;
     free_beams: ends of beams that returned nothing, used as free space only.
