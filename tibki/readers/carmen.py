@@ -199,6 +199,10 @@ class CarmenLog(ScanReader):
         return {"no_return": {"value": self.no_return, "readings": readings, "policy": str(self.policy)},
                 "bad_records": {"count": len(self.bad_lines), "first_line": first_bad}}
 
+    def origins(self, indices):
+        """The laser positions (x, y) of those records."""
+        return np.array([self.records[i][1][:2] for i in indices], dtype=np.float64)
+
     def source_of(self, index: int) -> str:
         """The log and record of scan `index`."""
         return f"{self.path} record {index}"

@@ -96,6 +96,10 @@ class KittiSequence(ScanReader):
             if not (self.folder / labels).is_dir():
                 raise ScanError(f"SemanticKITTI sequence '{self.folder}' has no {labels}/ folder")
 
+    def origins(self, indices):
+        """The sensor positions of those scans, from poses.txt."""
+        return self.poses[np.asarray(indices, dtype=np.int64), :3, 3].astype(np.float64)
+
     def __getitem__(self, index: int) -> Scan:
         path = self.files[index]
         points = read_velodyne_bin(path)

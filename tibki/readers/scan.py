@@ -92,3 +92,8 @@ class ScanReader:
     def summary(self) -> dict:
         """What the reader decided about the dataset, for a run's summary.json (nothing by default)."""
         return {}
+
+    def origins(self, indices):
+        """Sensor origins (len(indices), dim) of those scans where the reader knows its poses without
+        reading the scans, else None (the default)."""
+        return None
