@@ -48,7 +48,7 @@ def fit_to_data(config: MapConfig, origins: np.ndarray) -> tuple:
                     f"({cap[horizontal].tolist()} m at most without --extent): points beyond are dropped")
         extent = np.minimum(extent, cap)
         if np.any(extent != default):
-            block = 128 * config.resolution / 0.1  # whole top-level blocks
+            block = 128 * config.resolution  # whole top-level pointer cells (128 voxels)
             changes["extent"] = [float(np.ceil(v / block) * block) for v in extent]
     return (config.replace(**changes) if changes else config), note
 
