@@ -1,4 +1,7 @@
 """The tibki command line: fuse a dataset into a map, inspect, configure and export maps."""
+import functools
+import signal
+import sys
 import time
 from datetime import datetime
 from enum import Enum
@@ -7,13 +10,14 @@ from typing import Optional
 
 import typer
 
+from tibki.errors import TibkiError
+
 app = typer.Typer(help="Continuous occupancy and semantic mapping by Bayesian kernel inference.",
                   no_args_is_help=True, add_completion=False)
 
-# Command-line overrides and the config fields they set.
-OVERRIDES = {"resolution": float, "sf2": float, "ell": float, "free_resolution": float, "ds_resolution": float,
-             "max_range": float, "free_thresh": float, "occupied_thresh": float, "var_thresh": float,
-             "prior_A": float, "prior_B": float, "num_class": int, "kernel": str}
+# --arch values: a named backend must be the one that runs; auto takes a GPU if there is one, else the CPU.
+ARCHS = ("cpu", "cuda", "vulkan", "metal", "opengl", "gpu", "auto")
+ARCH_HELP = "cpu, cuda, vulkan, metal, opengl, gpu (any GPU) or auto (a GPU if there is one, else the CPU)"
 
 
 class OnError(str, Enum):
@@ -28,7 +32,37 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
-def _scan_indices(count: int, scans: Optional[str], stride: int) -> list:
+def _warn(message: str) -> None:
+    """One line on stderr."""
+    typer.secho(f"warning: {message}", fg=typer.colors.YELLOW, err=True)
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one line: an OSError as its reason and file, anything else its message with
+    line breaks folded (a YAML or library message may span several)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return f"{exc.strerror}: '{exc.filename}'" if exc.filename else exc.strerror
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def command(*args, **kwargs):
+    """app.command for a function whose TibkiError or OSError becomes one line `error: ...` and exit 2,
+    so that no command shows a traceback for bad input, a missing file or a full disk."""
+    def register(function):
+        @functools.wraps(function)
+        def run(*call_args, **call_kwargs):
+            try:
+                return function(*call_args, **call_kwargs)
+            except (TibkiError, OSError) as exc:
+                _fail(one_line(exc))
+
+        return app.command(*args, **kwargs)(run)
+
+    return register
+
+
+def _scan_indices(count: int, scans: Optional[str], stride: int, dataset) -> list:
+    """The scan indices --scans START:STOP and --stride select; refuses a selection of no scan."""
     start, stop = 0, count
     if scans:
         try:
@@ -36,20 +70,40 @@ def _scan_indices(count: int, scans: Optional[str], stride: int) -> list:
             start = int(first) if first else 0
             stop = int(last) if last else count
         except ValueError:
-            _fail(f"--scans must be START:STOP (e.g. 0:100), got {scans!r}")
+            raise TibkiError(f"--scans must be START:STOP (e.g. 0:100), got {scans!r}") from None
     if stride < 1:
-        _fail(f"--stride must be ≥ 1, got {stride}")
-    return list(range(max(start, 0), min(stop, count), stride))
+        raise TibkiError(f"--stride must be ≥ 1, got {stride}")
+    indices = list(range(max(start, 0), min(stop, count), stride))
+    if not indices:
+        raise TibkiError(f"--scans {scans or ':'} selects no scan: '{dataset}' has {count} scan(s), 0 … {count - 1}")
+    return indices
 
 
-def _start_taichi(arch: str, threads: int) -> None:
+def _start_taichi(arch: str, threads: int) -> str:
+    """Start Taichi on `arch` unless the host program already has; returns the backend that runs.
+
+    Taichi falls back to the CPU without an error when the backend is missing: a named backend
+    that does not run is refused (--arch auto accepts the fallback, with a warning)."""
     import tibki
+    from tibki.runtime import running_arch
 
-    if not tibki.taichi_initialized():
-        tibki.init(arch, threads=threads)
+    if arch not in ARCHS:
+        raise TibkiError(f"--arch must be one of {', '.join(ARCHS)}, got {arch!r}")
+    if tibki.taichi_initialized():
+        return running_arch()  # the host chose the backend
+    tibki.init("gpu" if arch == "auto" else arch, threads=threads)
+    running = running_arch()
+    if arch == "auto":
+        if running == "cpu":
+            _warn("--arch auto: no GPU backend started here; running on the CPU")
+        return running
+    if running != arch and not (arch == "gpu" and running != "cpu"):
+        raise TibkiError(f"--arch {arch}: Taichi could not start {arch} here and fell back to {running}; "
+                         f"pass --arch auto to accept that, or --arch {running}")
+    return running
 
 
-@app.command()
+@command()
 def fuse(
     dataset: Path = typer.Argument(..., help="PCD / PLY / NPY folder, KITTI sequence, CARMEN log or ROS bag"),
     outdir: Optional[Path] = typer.Option(None, "-o", "--outdir", help="default: a new folder under results/"),
@@ -74,7 +128,7 @@ def fuse(
     kernel: Optional[str] = typer.Option(None, help="sparse or counting", rich_help_panel="Parameters"),
     scans: Optional[str] = typer.Option(None, help="range START:STOP of scans to fuse"),
     stride: int = typer.Option(1, help="fuse every n-th scan"),
-    arch: str = typer.Option("cpu", help="cpu, cuda, vulkan, metal or opengl"),
+    arch: str = typer.Option("cpu", help=ARCH_HELP),
     threads: int = typer.Option(0, help="CPU threads (0: all)"),
     export: str = typer.Option("", help="comma-separated exports: csv, ply, bt, ot, png"),
     checkpoint_every: int = typer.Option(0, help="save a checkpoint every N scans (0: never)"),
@@ -90,122 +144,116 @@ def fuse(
                                                          "(manifest.json + tiles/) instead of one map.npz",
                                               rich_help_panel="Dask"),
 ) -> None:
-    """Fuse every scan of DATASET into one map: OUTDIR gets map.npz, config.yaml and summary.json."""
+    """Fuse every scan of DATASET into one map: OUTDIR gets map.npz, config.yaml and summary.json
+    (written last: a run that did not finish leaves none)."""
     started = time.perf_counter()
     import tibki
     from tibki import pipeline
     from tibki.exports import check_export
     from tibki.readers import detect_format, open_dataset
 
+    fmt = fmt or detect_format(dataset)
+    reader = open_dataset(dataset, fmt, label_map=label_map, labels=labels, poses=poses)
+    base = tibki.MapConfig.from_yaml(config) if config else (tibki.preset(preset) if preset else tibki.MapConfig())
+    values = dict(resolution=resolution, sf2=sf2, ell=ell, free_resolution=free_resolution,
+                  ds_resolution=ds_resolution, max_range=max_range, free_thresh=free_thresh,
+                  occupied_thresh=occupied_thresh, var_thresh=var_thresh, prior_A=prior_a, prior_B=prior_b,
+                  num_class=num_class, kernel=kernel)
+    changes = {k: v for k, v in values.items() if v is not None}
+    dim = 2 if fmt == "carmen" else 3
+    if dim != base.dim:
+        changes["dim"] = dim
+    cfg = base.replace(**changes)
+    # Everything that can be refused is refused here, before any fusion: exports against the map's
+    # dim, the scan selection, the output folder.
     exports = [e for e in export.split(",") if e]
-    for name in exports:  # before fusing, not after
-        try:
-            check_export(name)
-        except ValueError as exc:
-            _fail(str(exc))
-    try:
-        fmt = fmt or detect_format(dataset)
-        reader = open_dataset(dataset, fmt, label_map=label_map, labels=labels, poses=poses)
-        base = tibki.MapConfig.from_yaml(config) if config else (tibki.preset(preset) if preset else tibki.MapConfig())
-        values = dict(resolution=resolution, sf2=sf2, ell=ell, free_resolution=free_resolution,
-                      ds_resolution=ds_resolution, max_range=max_range, free_thresh=free_thresh,
-                      occupied_thresh=occupied_thresh, var_thresh=var_thresh, prior_A=prior_a, prior_B=prior_b,
-                      num_class=num_class, kernel=kernel)
-        changes = {k: v for k, v in values.items() if v is not None}
-        dim = 2 if fmt == "carmen" else 3
-        if dim != base.dim:
-            changes["dim"] = dim
-        cfg = base.replace(**changes)
-    except tibki.TibkiError as exc:
-        _fail(str(exc))
-    indices = _scan_indices(len(reader), scans, stride)
+    for name in exports:
+        check_export(name, cfg.dim)
+    indices = _scan_indices(len(reader), scans, stride, dataset)
     outdir = outdir or Path("results") / f"{Path(dataset).stem}-{datetime.now():%Y%m%d-%H%M%S}"
-    outdir.mkdir(parents=True, exist_ok=True)
     if workers or scheduler or tile_size:
         if resume or checkpoint_every:
             _fail("--checkpoint-every / --resume are for single-process runs; a Dask run recomputes lost chunks itself")
-        if arch != "cpu":
+        if arch not in ("cpu", "auto"):
             _fail("Dask runs use the CPU backend on every worker (--arch cpu)")
         if tile_size is not None and tile_size <= 2 * cfg.ell:
             _fail(f"--tile-size must exceed 2·ell = {2 * cfg.ell} m, got {tile_size}")
         if chunk_size < 1:
             _fail(f"--chunk-size must be ≥ 1, got {chunk_size}")
+        pipeline.prepare_outdir(outdir)
         from tibki.cli_dask import fuse_with_dask
 
         fuse_with_dask(dataset, fmt, dict(label_map=label_map, labels=labels, poses=poses), indices, cfg, outdir,
                        exports, workers, scheduler, chunk_size, tile_size, on_error.value, threads, progress, started)
         return
-    _start_taichi(arch, threads)
+    pipeline.prepare_outdir(outdir)
+    running = _start_taichi(arch, threads)
     pipeline.warm_up(cfg)
 
-    resumed = pipeline.load_checkpoint(outdir) if resume else None
+    source = pipeline.RunSource(dataset, fmt, reader, indices)
+    resumed = pipeline.resume_checkpoint(outdir, cfg, source) if resume else None
     if resume and resumed is None:
         typer.echo(f"no checkpoint in {outdir}: starting from the first scan")
-    if resumed is not None:
-        bki_map, done, report = resumed
-        if bki_map.config != cfg:
-            bki_map.destroy()
-            _fail(f"the checkpoint in {outdir} was made with another configuration")
-    else:
-        bki_map, done, report = tibki.BKIMap(cfg), 0, pipeline.FuseReport()
+    bki_map, done, report = resumed or (tibki.BKIMap(cfg), 0, pipeline.FuseReport())
 
     def checkpoint(position):
         if checkpoint_every and (done + position) % checkpoint_every == 0:
-            pipeline.save_checkpoint(outdir, bki_map, done + position, report)
+            pipeline.save_checkpoint(outdir, bki_map, done + position, report, source)
 
     remaining = indices[done:]
     try:
-        if progress:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-            with Progress(TextColumn("fusing"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
-                          TimeRemainingColumn()) as bar:
-                task = bar.add_task("fuse", total=len(indices), completed=done, rate="")
-
-                def advance(index, stats):
-                    seconds = max(report.seconds_fuse, 1e-9)
-                    bar.update(task, advance=1, rate=f"{report.scans_fused / seconds:.1f} scans/s "
-                                                     f"{report.points_in / seconds / 1e6:.2f} M points/s")
-
-                pipeline.fuse_scans(bki_map, reader, remaining, report, on_error.value, advance, checkpoint)
-        else:
-            pipeline.fuse_scans(bki_map, reader, remaining, report, on_error.value, None, checkpoint)
-    except tibki.TibkiError as exc:
-        _fail(str(exc))
-    bki_map.save(outdir / "map.npz")
-    summary = pipeline.write_run_outputs(outdir, bki_map, cfg, report, exports, outdir / "map.npz", started,
-                                         dataset=str(dataset), format=fmt, scans=len(indices), arch=arch,
-                                         threads=threads)
-    pipeline.clear_checkpoint(outdir)
-    bki_map.destroy()
+        _fuse_with_progress(pipeline, bki_map, reader, remaining, report, on_error.value, checkpoint,
+                            total=len(indices), done=done, progress=progress)
+        empty = pipeline.nothing_fused(report, len(indices))
+        if empty is not None:
+            raise TibkiError(f"{empty}; no map written")
+        bki_map.save(outdir / "map.npz")
+        summary = pipeline.write_run_outputs(outdir, bki_map, cfg, report, exports, outdir / "map.npz", started,
+                                             dataset=str(dataset), format=fmt, scans=len(indices), arch=running,
+                                             arch_requested=arch, threads=threads)
+        pipeline.clear_checkpoint(outdir)
+    finally:
+        bki_map.destroy()
     typer.echo(f"{report.scans_fused} scans, {report.points_in} points → {summary['voxels']} voxels "
                f"{summary['voxels_by_state']} in {report.seconds_fuse:.2f} s of fusion; wrote {outdir}/")
 
 
-@app.command()
+def _fuse_with_progress(pipeline, bki_map, reader, indices, report, on_error, checkpoint, total, done, progress):
+    """pipeline.fuse_scans with a rich progress bar (or none), and a warning line per scan with no usable point."""
+    if not progress:
+        pipeline.fuse_scans(bki_map, reader, indices, report, on_error, None, checkpoint, warn=_warn)
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("fusing"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+                  TimeRemainingColumn()) as bar:
+        task = bar.add_task("fuse", total=total, completed=done, rate="")
+
+        def advance(index, stats):
+            seconds = max(report.seconds_fuse, 1e-9)
+            bar.update(task, advance=1, rate=f"{report.scans_fused / seconds:.1f} scans/s "
+                                             f"{report.points_in / seconds / 1e6:.2f} M points/s")
+
+        pipeline.fuse_scans(bki_map, reader, indices, report, on_error, advance, checkpoint, warn=_warn)
+
+
+@command()
 def info(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tiled map's manifest.json / folder")) -> None:
     """Print a map file's configuration and voxel counts."""
     import numpy as np
 
-    from tibki import MapFileError
     from tibki.distributed.tiled import TiledMap, is_tiled
     from tibki.mapfile import read_map_file
 
     if is_tiled(map_file):
-        try:
-            tiled = TiledMap(map_file)
-        except MapFileError as exc:
-            _fail(str(exc))
+        tiled = TiledMap(map_file)
         values = tiled.info()
+        lo, hi = (_metres(bound, tiled.resolution) for bound in values["bounds_m"])
         typer.echo(f"{map_file}: tiled map, {values['tiles']} tiles of {values['tile_size_m']} m, "
-                   f"{values['voxels']} observed voxels, {values['scans']} scans; bounds {values['bounds_m'][0]} … "
-                   f"{values['bounds_m'][1]} m")
+                   f"{values['voxels']} observed voxels, {values['scans']} scans; bounds {lo} … {hi} m")
         typer.echo(tiled.config.to_yaml().rstrip())
         return
-    try:
-        arrays = read_map_file(map_file)
-    except MapFileError as exc:
-        _fail(str(exc))
+    arrays = read_map_file(map_file)
     cfg = arrays["config"]
     counts = arrays["counts"]
     typer.echo(f"{map_file}: {cfg.dim}-D, {cfg.num_class} classes, {cfg.kernel} kernel, "
@@ -213,42 +261,44 @@ def info(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tiled
                f"{int(arrays.get('scans_inserted', 0))} scans")
     if len(arrays["keys"]):
         lo, hi = arrays["keys"].min(axis=0), arrays["keys"].max(axis=0) + 1
-        typer.echo(f"bounds: {(lo * cfg.resolution).tolist()} … {(hi * cfg.resolution).tolist()} m; "
-                   f"mass {float(np.sum(counts)):.1f}")
+        typer.echo(f"bounds: {_metres(lo * cfg.resolution, cfg.resolution)} … "
+                   f"{_metres(hi * cfg.resolution, cfg.resolution)} m; mass {float(np.sum(counts)):.1f}")
     typer.echo(cfg.to_yaml().rstrip())
 
 
-@app.command("config")
+def _metres(values, resolution: float) -> str:
+    """Coordinates printed to the resolution's decimals: -5.3, not -5.300000000000001 (key × resolution)."""
+    from decimal import Decimal
+
+    decimals = max(0, -Decimal(str(resolution)).normalize().as_tuple().exponent)
+    return "[" + ", ".join(f"{float(v):.{decimals}f}" for v in values) + "]"
+
+
+@command("config")
 def config_command(preset: Optional[str] = typer.Option(None, help="print this preset instead")) -> None:
     """Print the default configuration (or a preset) as YAML."""
     import tibki
 
-    try:
-        cfg = tibki.preset(preset) if preset else tibki.MapConfig()
-    except tibki.ConfigError as exc:
-        _fail(str(exc))
+    cfg = tibki.preset(preset) if preset else tibki.MapConfig()
     typer.echo(cfg.to_yaml().rstrip())
 
 
-@app.command("export")
+@command("export")
 def export_command(map_file: Path = typer.Argument(...),
                    to: str = typer.Option(..., "--to", help="csv, ply, bt, ot or png"),
                    output: Path = typer.Option(..., "-o", "--output"),
                    color_by: str = typer.Option("height", help="PLY colours: height, class or variance"),
-                   arch: str = typer.Option("cpu"), threads: int = typer.Option(0)) -> None:
+                   arch: str = typer.Option("cpu", help=ARCH_HELP), threads: int = typer.Option(0)) -> None:
     """Export a map file as CSV, PLY, OctoMap .bt or PNG."""
-    import tibki
-    from tibki.exports import export_map
+    from tibki.exports import check_export, export_map
 
+    check_export(to)
+    if output.is_dir():
+        raise TibkiError(f"-o '{output}' is a folder; name the file to write, e.g. {output / ('map.' + to)}")
     _start_taichi(arch, threads)
-    try:
-        bki_map = _open_map(map_file)
-    except tibki.TibkiError as exc:
-        _fail(str(exc))
+    bki_map = _open_map(map_file)
     try:
         export_map(bki_map, to, output, color_by=color_by)
-    except ValueError as exc:
-        _fail(str(exc))
     finally:
         bki_map.destroy()
     typer.echo(f"wrote {output}")
@@ -262,26 +312,22 @@ def _open_map(path: Path):
     return TiledMap(path) if is_tiled(path) else tibki.BKIMap.load(path)
 
 
-@app.command()
+@command()
 def query(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tiled map's manifest.json / folder"),
           points: Path = typer.Option(..., help="points to query: .npy or text (x y [z] per row)"),
           output: Optional[Path] = typer.Option(None, "-o", "--output", help="CSV of the answers (default: print)"),
-          arch: str = typer.Option("cpu"), threads: int = typer.Option(0)) -> None:
+          arch: str = typer.Option("cpu", help=ARCH_HELP), threads: int = typer.Option(0)) -> None:
     """The posterior of the voxel at each point: x,y,z,prob,var,state,class,observed."""
     import numpy as np
 
-    import tibki
     from tibki.exports import query_csv
 
     _start_taichi(arch, threads)
     try:
         xyz = np.load(points) if points.suffix == ".npy" else np.loadtxt(points, ndmin=2, delimiter=None)
     except (OSError, ValueError) as exc:
-        _fail(f"cannot read points file '{points}': {exc}")
-    try:
-        bki_map = _open_map(map_file)
-    except tibki.TibkiError as exc:
-        _fail(str(exc))
+        _fail(f"cannot read points file '{points}': {one_line(exc)}")
+    bki_map = _open_map(map_file)
     try:
         if xyz.ndim != 2 or xyz.shape[1] < bki_map.dim or not np.all(np.isfinite(xyz[:, :bki_map.dim])):
             _fail(f"points file '{points}' needs {bki_map.dim} finite coordinates per row, got shape {xyz.shape}")
@@ -297,42 +343,38 @@ def query(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tile
         typer.echo(f"wrote {output}")
 
 
-@app.command()
+@command()
 def demo(outdir: Path = typer.Option(Path("results/demo"), "-o", "--outdir"),
          size: str = typer.Option("full", help="full (about a minute on 2 cores) or tiny"),
          world: str = typer.Option("default", help="yard (default), warehouse or forest"),
          seed: int = typer.Option(0), octomap: bool = typer.Option(True, help="run the OctoMap baseline"),
-         threads: int = typer.Option(0, help="CPU threads (0: all)"), arch: str = typer.Option("cpu")) -> None:
+         threads: int = typer.Option(0, help="CPU threads (0: all)"),
+         arch: str = typer.Option("cpu", help=ARCH_HELP)) -> None:
     """Simulate a drive through a procedural world, fuse it with tibki and its baselines, and score the maps."""
-    import tibki
     from tibki.demo import SIZES, run_demo
 
     if size not in SIZES:
         _fail(f"--size must be one of {sorted(SIZES)}, got {size!r}")
     _start_taichi(arch, threads)
-    try:
-        run_demo(outdir, size=size, world_name=world, seed=seed, octomap=octomap, echo=typer.echo)
-    except tibki.TibkiError as exc:
-        _fail(str(exc))
+    run_demo(outdir, size=size, world_name=world, seed=seed, octomap=octomap, echo=typer.echo)
 
 
-@app.command("eval")
+@command("eval")
 def eval_command(maps: list[Path] = typer.Argument(..., help="tibki map .npz files, scored on the union of their voxels"),
                  truth: str = typer.Option(..., help="world.json, sim:NAME[:SEED], an OctoMap .bt, or labelled "
                                                      "points (.npy / .txt / .pcd: x y z class)"),
                  output: Optional[Path] = typer.Option(None, "-o", "--output", help="write the metrics as JSON"),
-                 arch: str = typer.Option("cpu"), threads: int = typer.Option(0)) -> None:
+                 arch: str = typer.Option("cpu", help=ARCH_HELP), threads: int = typer.Option(0)) -> None:
     """Score maps against ground truth: ROC/AUC, precision/recall, coverage and IoU (or the SemanticKITTI
     point protocol for labelled points)."""
-    import tibki
     from tibki.evaluation.files import evaluate_files
     from tibki.evaluation.report import format_results
 
     _start_taichi(arch, threads)
     try:
         results = evaluate_files(maps, truth)
-    except (tibki.TibkiError, ValueError) as exc:
-        _fail(str(exc))
+    except ValueError as exc:  # TibkiError is one; evaluation's own checks raise plain ValueError too
+        _fail(one_line(exc))
     typer.echo(format_results(results))
     if output is not None:
         from tibki.pipeline import write_json
@@ -341,6 +383,13 @@ def eval_command(maps: list[Path] = typer.Argument(..., help="tibki map .npz fil
         typer.echo(f"wrote {output}")
 
 
+def _exit_on_sigterm(signum, frame) -> None:
+    """SIGTERM (kill, a job scheduler's timeout) unwinds like Ctrl-C, so atomic writes remove their
+    temporary files instead of leaving them in OUTDIR."""
+    sys.exit(128 + signum)
+
+
 def main() -> None:
     """Entry point of the `tibki` command."""
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     app()

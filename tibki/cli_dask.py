@@ -48,11 +48,6 @@ def fuse_with_dask(dataset, fmt, options, indices, cfg, outdir: Path, exports, w
                                           progress=(lambda n: bar.advance(n)) if bar else None)
             if bar:
                 bar.stop()
-            start_taichi("cpu", threads)
-            result_map = tibki.BKIMap(cfg)
-            result_map.add_counts(counts.keys, counts.counts)
-            result_map.scans_inserted, result_map.training_inserted = counts.scans, counts.training_points
-            result_map.save(outdir / "map.npz")
     except tibki.TibkiError as exc:
         fail(str(exc))
     finally:
@@ -60,11 +55,19 @@ def fuse_with_dask(dataset, fmt, options, indices, cfg, outdir: Path, exports, w
         if cluster is not None:
             cluster.close()
     seconds_cluster = time.perf_counter() - start
+    empty = pipeline.nothing_fused(report, len(indices))
+    if empty is not None:
+        fail(empty if tile_size else f"{empty}; no map written")
     start_taichi("cpu", threads)
+    if not tile_size:
+        result_map = tibki.BKIMap(cfg)
+        result_map.add_counts(counts.keys, counts.counts)
+        result_map.scans_inserted, result_map.training_inserted = counts.scans, counts.training_points
+        result_map.save(outdir / "map.npz")
     dask_options = {"workers": workers, "scheduler": scheduler, "chunk_size": chunk_size, "tile_size": tile_size}
     summary = pipeline.write_run_outputs(outdir, result_map, cfg, report, exports,
                                          outdir / ("manifest.json" if tile_size else "map.npz"), started,
-                                         dataset=str(dataset), format=fmt, scans=len(indices),
+                                         dataset=str(dataset), format=fmt, scans=len(indices), arch="cpu",
                                          seconds_cluster=seconds_cluster, dask=dask_options)
     result_map.destroy()
     typer.echo(f"{report.scans_fused} scans, {report.points_in} points → {summary['voxels']} voxels "

@@ -19,3 +19,7 @@ class ExtentError(ScanError):
 
 class MapFileError(TibkiError):
     """A map file is missing, truncated, of another version, or not a tibki map."""
+
+
+class ExportError(TibkiError):
+    """An export format is unknown, needs a library that is not installed, or does not fit the map."""

@@ -3,28 +3,41 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import ExportError
 from .kernels.posterior import OCCUPIED, STATE_NAMES
-from .mapfile import atomic_write
+from .mapfile import atomic_write, temp_path
 
 FORMATS = ("csv", "ply", "bt", "ot", "png")
+THREE_D_ONLY = ("bt", "ot")  # OctoMap trees are 3-D
+# PNG and PLY height colours span these percentiles of the occupied heights, so that a few
+# outliers (a bird, a crane, a pit) do not squeeze the scale of everything else.
+HEIGHT_PERCENTILES = (2.0, 98.0)
+SLICE_PERCENTILES = (25.0, 50.0, 75.0)  # PNG height slices: quartiles of the occupied voxels' heights
+COLOR_BY = ("height", "class", "variance")
 
 
-def check_export(fmt: str) -> None:
-    """Raise ValueError naming the format, or the library it needs that is not installed."""
+def check_export(fmt: str, dim: int = None) -> None:
+    """Raise ExportError naming the format, the library it needs that is not installed, or (given the
+    map's dim) why the map cannot be written in it. The CLI calls it before fusing."""
     if fmt not in FORMATS:
-        raise ValueError(f"unknown export format {fmt!r}; choose one of {FORMATS}")
+        raise ExportError(f"unknown export format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    if dim is not None and dim != 3 and fmt in THREE_D_ONLY:
+        raise ExportError(f"{fmt} export (an OctoMap tree) needs a 3-D map; this map is {dim}-D "
+                          f"(use csv, ply or png)")
     needs = {"ply": ("open3d", "matplotlib"), "bt": ("pyoctomap",), "ot": ("pyoctomap",), "png": ("matplotlib",)}
     for module in needs.get(fmt, ()):
         try:
             __import__(module)
         except ImportError:
-            raise ValueError(f"{fmt} export needs {module}: pip install 'tibki[io]'") from None
+            raise ExportError(f"{fmt} export needs {module}: pip install 'tibki[io]'") from None
 
 
 def export_map(bki_map, fmt: str, path, color_by: str = "height") -> Path:
     """Write the map as `fmt` (csv, ply, bt, ot, png) to path; returns the path."""
     path = Path(path)
-    check_export(fmt)
+    check_export(fmt, bki_map.dim)
+    if color_by not in COLOR_BY:
+        raise ExportError(f"color_by must be one of {', '.join(COLOR_BY)}, got {color_by!r}")
     writer = {"csv": to_csv, "ply": to_ply, "bt": to_bt, "ot": to_ot, "png": to_png}[fmt]
     if fmt == "ply":
         writer(bki_map, path, color_by=color_by)
@@ -63,10 +76,10 @@ def _xyz(centers: np.ndarray) -> np.ndarray:
 def _write_by_name(path, write, library: str) -> None:
     """Atomic write for libraries that take a file name: write(tmp_name) → bool, then rename."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
+    tmp = temp_path(path, path.suffix)  # the library picks the format by the suffix
     try:
         if not write(str(tmp)):
-            raise OSError(f"{library} could not write '{path}'")
+            raise ExportError(f"{library} could not write '{path}'")
         tmp.replace(path)
     finally:
         if tmp.exists():
@@ -78,13 +91,34 @@ def _colors(table, color_by: str) -> np.ndarray:
 
     if color_by == "height":
         z = table.centers[:, -1]
-        value = (z - z.min()) / max(float(np.ptp(z)), 1e-9)
+        low, high = height_limits(z)
+        value = np.clip((z - low) / max(high - low, 1e-9), 0, 1)
         return matplotlib.colormaps["viridis"](value)[:, :3]
     if color_by == "variance":
         return matplotlib.colormaps["magma"](table.var / max(float(table.var.max()), 1e-12))[:, :3]
     if color_by == "class":
         return matplotlib.colormaps["tab20"](table.label % 20)[:, :3]
-    raise ValueError(f"color_by must be height, class or variance, got {color_by!r}")
+    raise ExportError(f"color_by must be one of {', '.join(COLOR_BY)}, got {color_by!r}")
+
+
+def height_limits(z) -> tuple:
+    """(low, high) of a colour scale for heights z: the HEIGHT_PERCENTILES of z, so outliers saturate."""
+    z = np.asarray(z, np.float64)
+    if not len(z):
+        return 0.0, 1.0
+    low, high = np.percentile(z, HEIGHT_PERCENTILES)
+    return float(low), float(max(high, low + 1e-9))
+
+
+def slice_levels(z_keys, occupied) -> np.ndarray:
+    """The z keys of a 3-D map's PNG height slices: the SLICE_PERCENTILES of the occupied voxels' z keys
+    (of every observed voxel when none is occupied). Outdoors the occupied voxels lie in a band near
+    the ground, so fixed fractions of the z-range would cut empty air or below the ground."""
+    z_keys = np.asarray(z_keys)
+    source = z_keys[occupied] if np.any(occupied) else z_keys
+    if not len(source):
+        return np.zeros(len(SLICE_PERCENTILES), np.int64)
+    return np.percentile(source, SLICE_PERCENTILES, method="nearest").astype(np.int64)
 
 
 def to_ply(bki_map, path, color_by: str = "height") -> None:
@@ -104,7 +138,7 @@ def octree_of(bki_map):
     import pyoctomap
 
     if bki_map.dim != 3:
-        raise ValueError("OctoMap export needs a 3-D map")
+        raise ExportError(f"OctoMap export needs a 3-D map; this map is {bki_map.dim}-D")
     table = bki_map.extract()
     tree = pyoctomap.OcTree(bki_map.resolution)
     tree.setClampingThresMin(1e-6)
@@ -165,10 +199,10 @@ def to_png(bki_map, path) -> None:
             order = np.argsort(keys[occupied, 2])  # highest occupied voxel of each column wins
             k = keys[occupied][order]
             top[k[:, 1] - lo[1], k[:, 0] - lo[0]] = (k[:, 2] + 0.5) * res
-        levels = np.linspace(lo[2], hi[2] - 1, 5)[1:4].astype(int)
         fig, axes = plt.subplots(1, 4, figsize=(20, 5))
-        panels = [(top, "top-down: height of highest occupied voxel (m)", "viridis", None)]
-        for level in levels:
+        panels = [(top, "top-down: height of highest occupied voxel (m)", "viridis",
+                   height_limits(top[np.isfinite(top)]))]
+        for level in slice_levels(keys[:, 2], occupied):
             at = keys[:, 2] == level
             panels.append((raster(table.prob, at, fill=np.nan), f"p(occupied) at z = {(level + 0.5) * res:.2f} m",
                            "gray_r", (0, 1)))
@@ -185,5 +219,7 @@ def to_png(bki_map, path) -> None:
     def write(handle):
         fig.savefig(handle, format="png", dpi=150)
 
-    atomic_write(path, write)
-    plt.close(fig)
+    try:
+        atomic_write(path, write)
+    finally:
+        plt.close(fig)

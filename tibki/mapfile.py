@@ -12,15 +12,27 @@ from .errors import ConfigError, MapFileError
 FORMAT_NAME = "tibki-map"
 FORMAT_VERSION = 1
 _REQUIRED = ("format", "version", "config", "keys", "counts")
+TEMP_MARK = ".tibki-tmp"  # in the name of every temporary file tibki writes beside its target
+
+
+def temp_path(path, suffix: str = "") -> Path:
+    """The fixed temporary name beside `path` for writers that take a file name: .NAME.tibki-tmpSUFFIX."""
+    path = Path(path)
+    return path.with_name(f".{path.name}{TEMP_MARK}{suffix}")
 
 
 def atomic_write(path, write) -> None:
     """Call write(file_object) on a temporary file beside `path`, then rename it over `path`.
 
-    If writing fails, the temporary file is removed and an existing `path` is untouched.
+    If writing fails (an exception, Ctrl-C or SIGTERM through the CLI), the temporary file
+    (.NAME.XXXXXXXX.tibki-tmp) is removed and an existing `path` is untouched. An OSError names
+    `path`, not the temporary file. A kill -9 can leave the temporary behind: remove_stale_temps.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_MARK, dir=path.parent or ".")
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a saved file gets the usual permissions
@@ -29,11 +41,24 @@ def atomic_write(path, write) -> None:
             write(handle)
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def remove_stale_temps(folder) -> list:
+    """Remove the temporary files (…tibki-tmp…) that a killed run left in folder and its subfolders;
+    returns their paths. Call it only where no other run is writing."""
+    folder = Path(folder)
+    stale = [p for p in folder.rglob(f".*{TEMP_MARK}*") if p.is_file()] if folder.is_dir() else []
+    for path in stale:
+        path.unlink()
+    return stale
 
 
 def save_map(bki_map, path) -> None:
@@ -79,7 +104,20 @@ def read_map_file(path) -> dict:
     if keys.ndim != 2 or keys.shape[1] != cfg.dim or counts.shape != (len(keys), cfg.num_class):
         raise MapFileError(f"'{path}': keys {keys.shape} and counts {counts.shape} do not fit a "
                            f"{cfg.dim}-D map of {cfg.num_class} classes")
+    _refuse_duplicate_keys(path, keys)
     return arrays
+
+
+def _refuse_duplicate_keys(path, keys) -> None:
+    """A voxel stored twice would have its counts summed on load: refuse the file instead."""
+    if len(keys) < 2:
+        return
+    order = np.lexsort(keys.T[::-1])
+    same = np.all(keys[order[1:]] == keys[order[:-1]], axis=1)
+    if same.any():
+        first = keys[order[1:][same][0]].tolist()
+        raise MapFileError(f"'{path}' stores {int(same.sum())} voxel key(s) more than once, e.g. {first}; "
+                           f"a map file holds each voxel once")
 
 
 def load_map(path):

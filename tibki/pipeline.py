@@ -3,7 +3,10 @@
 Reads no files itself (readers do) and writes only what it is asked to (map, config,
 summary, checkpoints), so the CLI and scripts share one loop.
 """
+import hashlib
 import json
+import os
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,12 +15,13 @@ from typing import Callable, Optional
 import numpy as np
 
 from .config import MapConfig
-from .errors import TibkiError
+from .errors import MapFileError, TibkiError
 from .kernels.posterior import STATE_NAMES
 from .map import BKIMap
-from .mapfile import atomic_write
+from .mapfile import atomic_write, remove_stale_temps
 
 CHECKPOINT_STATE = "checkpoint.json"
+SUMMARY = "summary.json"  # written last: its presence marks a complete run
 
 
 @dataclass
@@ -61,6 +65,24 @@ class FuseReport:
                    seconds_fuse=values["seconds_fuse"], skipped=list(values["skipped_scans"]))
 
 
+def unusable_scan(stats) -> Optional[str]:
+    """Why a fused scan put nothing into the map (its points' fate by reason), or None when it did."""
+    if stats.training_points > 0:
+        return None
+    return (f"no usable point: {stats.points_in} in, {stats.dropped_nonfinite} not finite, "
+            f"{stats.dropped_out_of_extent} outside the map extent, {stats.dropped_max_range} beyond max_range")
+
+
+def nothing_fused(report: "FuseReport", scans: int) -> Optional[str]:
+    """Why a run put nothing into the map (for the one-line error), or None when it did."""
+    if report.training_points > 0:
+        return None
+    dropped = report.points_dropped
+    return (f"nothing was fused: {scans} scan(s) selected, {len(report.skipped)} skipped as unreadable, "
+            f"{report.points_in} points read, of which {dropped['nonfinite']} not finite, "
+            f"{dropped['out_of_extent']} outside the map extent, {dropped['max_range']} beyond max_range")
+
+
 def warm_up(config: MapConfig) -> None:
     """Compile the kernels a map of this kind uses, on a throwaway map of the same kind."""
     dim = config.dim
@@ -78,13 +100,14 @@ def warm_up(config: MapConfig) -> None:
 
 def fuse_scans(bki_map: BKIMap, reader, indices, report: FuseReport, on_error: str = "raise",
                progress: Optional[Callable] = None, checkpoint: Optional[Callable] = None,
-               use: Optional[Callable] = None) -> FuseReport:
+               use: Optional[Callable] = None, warn: Optional[Callable] = None) -> FuseReport:
     """Fuse reader[i] for i in indices into bki_map, counting into report.
 
     on_error "skip" records a scan that cannot be read or inserted and goes on; "raise"
     re-raises. progress(i, stats) is called after each scan; checkpoint(position) after each
     scan too, where position is how many of `indices` are done. use(scan) → ScanStats replaces
-    the insertion (e.g. to collect training sets instead).
+    the insertion (e.g. to collect training sets instead). warn(message) hears of each scan that
+    put no point into the map (all non-finite, outside the extent or beyond max_range).
     """
     use = use or (lambda scan: scan.insert_into(bki_map, out_of_extent="drop"))
     for position, index in enumerate(indices):
@@ -101,6 +124,9 @@ def fuse_scans(bki_map: BKIMap, reader, indices, report: FuseReport, on_error: s
             stats = None
         if stats is not None:
             report.add(stats)
+            reason = unusable_scan(stats)
+            if reason is not None and warn is not None:
+                warn(f"scan {index} ({reader.source_of(index)}): {reason}")
         if progress is not None:
             progress(index, stats)
         if checkpoint is not None:
@@ -133,8 +159,97 @@ def write_run_outputs(outdir: Path, bki_map, config: MapConfig, report: FuseRepo
     summary = {**summary_fields, **report.to_dict(), **voxel_summary(bki_map),
                "seconds_total": time.perf_counter() - started, "map": str(map_path), "exports": written}
     summary["points_dropped"]["skipped_scans"] = len(report.skipped)
-    write_json(outdir / "summary.json", summary)
+    write_json(outdir / SUMMARY, summary)  # last, so a run killed before it leaves no summary
     return summary
+
+
+def prepare_outdir(outdir: Path) -> list:
+    """Before any fusion: make sure outdir is a folder this process can write (creating it), and
+    clear what a killed earlier run left there — temporary files (returned) and its summary.json,
+    which would otherwise describe a map that the new run replaces."""
+    outdir = Path(outdir)
+    if outdir.exists() and not outdir.is_dir():
+        raise TibkiError(f"output folder '{outdir}' is a file, not a folder")
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TibkiError(f"cannot create output folder '{outdir}': {exc.strerror}") from None
+    try:
+        with tempfile.TemporaryFile(dir=outdir):
+            pass
+    except OSError as exc:
+        raise TibkiError(f"output folder '{outdir}' is not writable: {exc.strerror}") from None
+    stale = remove_stale_temps(outdir)
+    (outdir / SUMMARY).unlink(missing_ok=True)
+    return stale
+
+
+def describe_selection(indices) -> str:
+    """A scan selection as START:STOP:STRIDE (every selection the CLI makes is a range), else a hash."""
+    indices = [int(i) for i in indices]
+    if not indices:
+        return "none"
+    step = indices[1] - indices[0] if len(indices) > 1 else 1
+    if step > 0 and indices == list(range(indices[0], indices[-1] + 1, step)):
+        return f"{indices[0]}:{indices[-1] + 1}:{step}"
+    return "list " + hashlib.sha256(json.dumps(indices).encode()).hexdigest()[:16]
+
+
+def scan_fingerprint(dataset: Path, reader, indices) -> str:
+    """A hash of what the selected scans are read from: each scan's source (relative to the dataset)
+    and the name and size of every file behind them (the dataset itself when it is one file)."""
+    root = str(dataset)
+    digest = hashlib.sha256()
+    files = {root} if Path(dataset).is_file() else set()
+    for index in indices:
+        source = reader.source_of(index)
+        digest.update((source[len(root):] if source.startswith(root) else source).encode() + b"\0")
+        if os.path.isfile(source):
+            files.add(source)
+    for name in sorted(files):
+        relative = os.path.relpath(name, root) if name != root else Path(name).name
+        digest.update(f"{relative}={os.path.getsize(name)}\0".encode())
+    return digest.hexdigest()
+
+
+@dataclass
+class RunSource:
+    """What a fusion run reads, as its checkpoints record it: the dataset (path and format), the
+    selected scan indices, and a fingerprint of the scans a checkpoint already holds."""
+
+    dataset: Path
+    fmt: str
+    reader: object
+    indices: list
+
+    def record(self, done: int) -> dict:
+        """The checkpoint's record after the first `done` selected scans: resolved dataset path, format,
+        selection, and scan_fingerprint of those scans (the scans still to come may be fixed meanwhile)."""
+        return {"dataset": str(Path(self.dataset).resolve()), "format": self.fmt,
+                "scans": describe_selection(self.indices),
+                "fingerprint": scan_fingerprint(Path(self.dataset), self.reader, self.indices[:done])}
+
+    def mismatch(self, recorded: Optional[dict], done: int) -> Optional[str]:
+        """How a checkpoint's record differs from this run (a phrase), or None when it fits."""
+        if recorded is None:
+            return "an unrecorded dataset (an older tibki's checkpoint)"
+        current = self.record(done)
+        labels = {"dataset": "another dataset", "format": "another format", "scans": "another scan selection"}
+        for name, label in labels.items():
+            if recorded.get(name) != current[name]:
+                return f"{label}: {recorded.get(name)} (checkpoint) vs {current[name]} (this run)"
+        if recorded.get("fingerprint") != current["fingerprint"]:
+            return f"other files: the names or sizes of the {done} scans it holds changed since"
+        return None
+
+
+def config_mismatch(recorded: MapConfig, current: MapConfig) -> Optional[str]:
+    """The config fields that differ (checkpoint vs this run), or None when the configs are equal."""
+    if recorded == current:
+        return None
+    a, b = recorded.to_dict(), current.to_dict()
+    fields = [f"{name} {a.get(name)} vs {b.get(name)}" for name in sorted(set(a) | set(b)) if a.get(name) != b.get(name)]
+    return "another configuration: " + ", ".join(fields)
 
 
 def write_json(path, values: dict) -> None:
@@ -143,8 +258,9 @@ def write_json(path, values: dict) -> None:
     atomic_write(path, lambda handle: handle.write(text))
 
 
-def save_checkpoint(outdir: Path, bki_map: BKIMap, done: int, report: FuseReport) -> None:
-    """Map and progress so far, consistent at every instant.
+def save_checkpoint(outdir: Path, bki_map: BKIMap, done: int, report: FuseReport,
+                    source: Optional[RunSource] = None) -> None:
+    """Map and progress so far, consistent at every instant, with what the run reads (RunSource).
 
     The map goes to a new file first; only then does the state file (written atomically)
     point at it; older map files are removed last. A crash at any point leaves a state that
@@ -152,19 +268,46 @@ def save_checkpoint(outdir: Path, bki_map: BKIMap, done: int, report: FuseReport
     """
     name = f"checkpoint-{done:07d}.npz"
     bki_map.save(outdir / name)
-    write_json(outdir / CHECKPOINT_STATE, {"done": done, "map": name, "report": report.to_dict()})
+    write_json(outdir / CHECKPOINT_STATE, {"done": done, "map": name, "report": report.to_dict(),
+                                           "source": None if source is None else source.record(done)})
     for old in outdir.glob("checkpoint-*.npz"):
         if old.name != name:
             old.unlink()
 
 
-def load_checkpoint(outdir: Path):
-    """(map, done, report) from the checkpoint in outdir, or None when there is none."""
-    state_path = outdir / CHECKPOINT_STATE
+def read_checkpoint_state(outdir: Path) -> Optional[dict]:
+    """The state file of the checkpoint in outdir (done, map, report, source), or None when there is none."""
+    state_path = Path(outdir) / CHECKPOINT_STATE
     if not state_path.is_file():
         return None
-    state = json.loads(state_path.read_text())
-    return BKIMap.load(outdir / state["map"]), int(state["done"]), FuseReport.from_dict(state["report"])
+    try:
+        state = json.loads(state_path.read_text())
+        int(state["done"]), str(state["map"]), dict(state["report"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise MapFileError(f"checkpoint state '{state_path}' is not a tibki checkpoint: {exc}") from None
+    return state
+
+
+def resume_checkpoint(outdir: Path, config: MapConfig, source: RunSource):
+    """(map, done, report) from the checkpoint in outdir, or None when there is none.
+
+    Refuses (TibkiError naming what differs) a checkpoint built from another source (dataset,
+    format, scan selection, the files of the scans it holds) or with another configuration, since
+    its scans would be silently combined with this run's."""
+    outdir = Path(outdir)
+    state = read_checkpoint_state(outdir)
+    if state is None:
+        return None
+    restart = f"; remove {outdir / CHECKPOINT_STATE} to start afresh"
+    differs = source.mismatch(state.get("source"), int(state["done"]))
+    if differs is not None:
+        raise TibkiError(f"the checkpoint in {outdir} was made from {differs}{restart}")
+    bki_map = BKIMap.load(outdir / state["map"])
+    differs = config_mismatch(bki_map.config, config)
+    if differs is not None:
+        bki_map.destroy()
+        raise TibkiError(f"the checkpoint in {outdir} was made with {differs}{restart}")
+    return bki_map, int(state["done"]), FuseReport.from_dict(state["report"])
 
 
 def clear_checkpoint(outdir: Path) -> None:

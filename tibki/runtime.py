@@ -41,3 +41,11 @@ def pointer_snodes_supported() -> bool:
     """Whether the initialised backend has pointer SNodes (CPU and CUDA; not Vulkan, Metal, OpenGL)."""
     require_taichi()
     return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64, ti.cuda)
+
+
+def running_arch() -> str:
+    """The backend Taichi actually runs on, by tibki's names: 'cpu' (x64 or arm64), 'cuda', 'vulkan',
+    'metal', 'opengl', …. Taichi falls back to the CPU without an error when a backend is missing."""
+    require_taichi()
+    arch = ti.lang.impl.current_cfg().arch
+    return "cpu" if arch in (ti.x64, ti.arm64) else arch.name
