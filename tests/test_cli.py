@@ -1,5 +1,6 @@
 """The tibki command line through typer's test runner."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -49,8 +50,154 @@ def test_fuse_writes_map_config_summary_and_exports(pcd_folder, tmp_path):
 
 
 def test_scans_range_and_stride(pcd_folder, tmp_path):
+    from tibki.mapfile import temp_path
+
+    # what a run killed during its exports leaves: temporaries and the summary of the run before
+    stale = [tmp_path / ".map.npz.k2j4h8x1.tibki-tmp", temp_path(tmp_path / "map.ply", ".ply")]
+    for path in stale:
+        path.write_bytes(b"half a file")
+    (tmp_path / "summary.json").write_text('{"scans_fused": 99}')
     fuse([pcd_folder, "-o", tmp_path, "--scans", "1:4", "--stride", "2"])
-    assert json.loads((tmp_path / "summary.json").read_text())["scans_fused"] == 2
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["scans_fused"] == 2
+    assert summary["arch"] == "cpu" and summary["arch_requested"] == "cpu"  # the backend that ran
+    assert not any(path.exists() for path in stale)
+
+
+def test_a_selection_of_no_scan_is_refused(pcd_folder, tmp_path):
+    result = runner.invoke(app, ["fuse", str(pcd_folder), "-o", str(tmp_path / "o"), "--scans", "10:20"])
+    assert result.exit_code == 2
+    assert result.output.strip() == f"error: --scans 10:20 selects no scan: '{pcd_folder}' has 4 scan(s), 0 … 3"
+    assert not (tmp_path / "o").exists()  # refused before the output folder is made
+
+
+def write_scans_with_points(folder, scans, replace):
+    """The room scans as a PCD folder, with scan i's points replaced by replace[i]."""
+    return write_pcd_folder(folder, [(replace.get(i, points), origin) for i, (points, origin) in enumerate(scans)])
+
+
+@pytest.fixture(scope="module")
+def two_scans():
+    return room_scans(2)
+
+
+def test_a_scan_with_no_usable_point_is_warned_about(two_scans, tmp_path):
+    nan = np.full_like(two_scans[1][0], np.nan)
+    folder = write_scans_with_points(tmp_path / "scans", two_scans, {1: nan})
+    result = fuse([folder, "-o", tmp_path / "o"])
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    assert warnings == [f"warning: scan 1 ({folder / 'scan_2.pcd'}): no usable point: {len(nan)} in, "
+                        f"{len(nan)} not finite, 0 outside the map extent, 0 beyond max_range"]
+    assert json.loads((tmp_path / "o" / "summary.json").read_text())["scans_fused"] == 2
+
+
+@pytest.mark.parametrize("case", ["all_nan", "out_of_extent", "all_skipped"])
+def test_nothing_fused_is_an_error(two_scans, tmp_path, case):
+    points = two_scans[0][0]
+    replace = {"all_nan": {0: np.full_like(points, np.nan), 1: np.full_like(points, np.nan)},
+               "out_of_extent": {0: points + [2000.0, 0, 0], 1: points + [0, 0, 500.0]},
+               "all_skipped": {}}[case]
+    folder = write_scans_with_points(tmp_path / "scans", two_scans, replace)
+    if case == "all_skipped":
+        for pcd in folder.glob("*.pcd"):
+            pcd.write_bytes(pcd.read_bytes()[:300])
+    out = tmp_path / "o"
+    result = runner.invoke(app, ["fuse", str(folder), "-o", str(out), "--no-progress", "--on-error", "skip"])
+    assert result.exit_code == 2, result.output
+    error = result.stderr.strip().splitlines()[-1]
+    assert error.startswith("error: nothing was fused: 2 scan(s) selected, ") and error.endswith("no map written")
+    expected = {"all_nan": f"{2 * len(points)} not finite", "out_of_extent": f"{2 * len(points)} outside the map extent",
+                "all_skipped": "2 skipped as unreadable"}[case]
+    assert expected in error
+    assert sum(line.startswith("warning:") for line in result.stderr.splitlines()) == (0 if case == "all_skipped" else 2)
+    assert not (out / "map.npz").exists() and not (out / "summary.json").exists()
+
+
+def readonly_folder(tmp_path):
+    """A folder this process cannot write: a chmod 555 folder, or /sys where root writes anyway."""
+    folder = tmp_path / "readonly"
+    folder.mkdir()
+    folder.chmod(0o555)
+    for candidate in (folder, Path("/sys")):
+        try:
+            (candidate / "tibki-probe").write_text("")
+        except OSError:
+            return candidate
+        (candidate / "tibki-probe").unlink()
+    pytest.skip("no folder here is read-only to this process")
+
+
+def test_bad_output_folders_and_exports_are_refused_before_fusing(pcd_folder, tmp_path):
+    from dataset_writers import write_carmen_log
+
+    readonly = readonly_folder(tmp_path)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    log = write_carmen_log(tmp_path / "log.txt", [(np.full(90, 3.0), (0.0, 0.0, 0.0), 1.0)])
+    cases = [([pcd_folder, "-o", readonly], f"error: output folder '{readonly}' is not writable"),
+             ([pcd_folder, "-o", readonly / "sub"], f"error: cannot create output folder '{readonly / 'sub'}'"),
+             ([pcd_folder, "-o", a_file], f"error: output folder '{a_file}' is a file, not a folder"),
+             ([log, "-o", tmp_path / "c", "--export", "png,bt"],
+              "error: bt export (an OctoMap tree) needs a 3-D map; this map is 2-D (use csv, ply or png)")]
+    for args, message in cases:
+        result = runner.invoke(app, ["fuse", *map(str, args), "--no-progress"])
+        assert result.exit_code == 2 and result.output.startswith(message), result.output
+        assert len(result.output.strip().splitlines()) == 1, result.output  # no fusion ran: no bar, no Taichi
+    assert not (tmp_path / "c").exists()
+
+
+def test_export_and_query_write_errors_are_one_line(tmp_path, make_map):
+    from tibki.mapfile import save_counts
+
+    save_counts(tmp_path / "m.npz", MapConfig(resolution=0.1), np.array([[-53, 0, 0], [10, 2, 3]], np.int32),
+                np.array([[0, 9], [9, 0]], np.float32))
+    result = runner.invoke(app, ["export", str(tmp_path / "m.npz"), "--to", "csv", "-o", str(tmp_path)])
+    assert result.exit_code == 2 and result.output.startswith(f"error: -o '{tmp_path}' is a folder"), result.output
+    np.save(tmp_path / "q.npy", np.zeros((2, 3)))
+    missing = tmp_path / "no" / "q.csv"
+    result = runner.invoke(app, ["query", str(tmp_path / "m.npz"), "--points", str(tmp_path / "q.npy"),
+                                 "-o", str(missing)])
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [f"error: No such file or directory: '{missing}'"]
+
+
+def test_info_bounds_are_rounded_to_the_resolution(tmp_path):
+    from tibki.mapfile import save_counts
+
+    save_counts(tmp_path / "m.npz", MapConfig(resolution=0.1), np.array([[-53, 0, 0], [10, 2, 3]], np.int32),
+                np.array([[0, 9], [9, 0]], np.float32))
+    result = runner.invoke(app, ["info", str(tmp_path / "m.npz")])
+    assert result.exit_code == 0
+    assert "bounds: [-5.3, 0.0, 0.0] … [1.1, 0.3, 0.4] m" in result.output  # -53 × 0.1 = -5.300000000000001
+
+
+def test_bad_yaml_is_one_line(pcd_folder, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("resolution: 0.2\nell: a: b\n")
+    result = runner.invoke(app, ["fuse", str(pcd_folder), "-o", str(tmp_path / "o"), "--config", str(bad)])
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: config file '{bad}' is not valid YAML") and "line 2" in lines[0]
+
+
+def test_an_arch_that_does_not_start_is_refused(pcd_folder, tmp_path):
+    """Taichi falls back to the CPU without an error where CUDA is missing; the CLI must not."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "o"
+    code = "import sys; from tibki.cli import main; sys.argv[0] = 'tibki'; main()"
+    run = subprocess.run([sys.executable, "-c", code, "fuse", str(pcd_folder), "-o", str(out), "--arch", "cuda",
+                          "--no-progress", "--threads", "1"], capture_output=True, text=True, timeout=300)
+    if run.returncode == 0:  # a machine with CUDA: it must have run there, and say so
+        assert json.loads((out / "summary.json").read_text())["arch"] == "cuda"
+        return
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip().splitlines()[-1] == ("error: --arch cuda: Taichi could not start cuda here and fell "
+                                                   "back to cpu; pass --arch auto to accept that, or --arch cpu")
+    assert not (out / "map.npz").exists()
+    result = runner.invoke(app, ["fuse", str(pcd_folder), "-o", str(out), "--arch", "tpu"])
+    assert result.exit_code == 2 and "--arch must be one of cpu, cuda" in result.output
 
 
 def test_config_yaml_and_overrides(pcd_folder, tmp_path):
@@ -97,7 +244,23 @@ def test_resume_ends_with_the_uninterrupted_map(pcd_folder, tmp_path):
     result = runner.invoke(app, ["fuse", str(folder), "-o", str(out), "--checkpoint-every", "1", "--no-progress"])
     assert result.exit_code == 2
     assert json.loads((out / "checkpoint.json").read_text())["done"] == 2
-    (folder / "scan_3.pcd").write_bytes(original)
+    (folder / "scan_3.pcd").write_bytes(original)  # a scan not yet fused may be fixed before resuming
+    other = tmp_path / "other"
+    shutil.copytree(folder, other)
+    (other / "scan_1.pcd").write_bytes((other / "scan_1.pcd").read_bytes() + b"\n")
+    refusals = [([other], f"another dataset: {folder.resolve()} (checkpoint) vs {other.resolve()} (this run)"),
+                ([folder, "--scans", "0:3"], "another scan selection: 0:4:1 (checkpoint) vs 0:3:1 (this run)"),
+                ([folder, "--stride", "2"], "another scan selection: 0:4:1 (checkpoint) vs 0:3:2 (this run)"),
+                ([folder, "--ell", "0.7"], "another configuration: ell")]
+    for args, reason in refusals:
+        result = runner.invoke(app, ["fuse", *map(str, args), "-o", str(out), "--resume", "--no-progress"])
+        assert result.exit_code == 2 and f"error: the checkpoint in {out} was made " in result.output, result.output
+        assert reason in result.output and f"remove {out / 'checkpoint.json'}" in result.output
+    held = (folder / "scan_1.pcd").read_bytes()
+    (folder / "scan_1.pcd").write_bytes(held + b"\n")  # a scan the checkpoint holds has changed
+    result = runner.invoke(app, ["fuse", str(folder), "-o", str(out), "--resume", "--no-progress"])
+    assert result.exit_code == 2 and "other files: the names or sizes of the 2 scans it holds changed" in result.output
+    (folder / "scan_1.pcd").write_bytes(held)
     fuse([folder, "-o", out, "--checkpoint-every", "1", "--resume"])
     assert not (out / "checkpoint.json").exists()
     a, b = BKIMap.load(whole / "map.npz"), BKIMap.load(out / "map.npz")

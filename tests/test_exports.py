@@ -54,3 +54,55 @@ def test_csv_rows_match_the_table(small_map, tmp_path):
 def test_unknown_format_is_named(small_map, tmp_path):
     with pytest.raises(ValueError, match="xyz"):
         export_map(small_map, "xyz", tmp_path / "m.xyz")
+
+
+def test_octomap_export_of_a_2d_map_is_refused_before_writing(make_map, tmp_path):
+    from tibki.errors import ExportError
+    from tibki.exports import check_export
+
+    with pytest.raises(ExportError, match="bt export .* needs a 3-D map; this map is 2-D"):
+        check_export("bt", dim=2)
+    check_export("png", dim=2)
+    flat = make_map(MapConfig(dim=2))
+    with pytest.raises(ExportError, match="3-D"):
+        export_map(flat, "ot", tmp_path / "m.ot")
+    assert not list(tmp_path.iterdir())
+
+
+def outdoor_map(make_map, rng):
+    """Ground columns whose highest occupied voxel lies 0.6 … 2 m up (z keys 0 … 9 at 0.2 m), and three
+    outliers far above and below."""
+    m = make_map(MapConfig(resolution=0.2))
+    columns = np.array([(x, y) for x in range(20) for y in range(20)])
+    tops = rng.integers(3, 10, len(columns))
+    keys = [(x, y, z) for (x, y), top in zip(columns, tops) for z in range(top + 1)]
+    keys += [(30, 30, 100), (31, 30, 120), (32, 30, -50)]  # at 20 m, 24 m and -10 m
+    keys = np.array(keys, np.int32)
+    counts = np.column_stack([np.zeros(len(keys)), np.full(len(keys), 50.0)]).astype(np.float32)
+    m.add_counts(keys, counts)
+    return m, tops
+
+
+def test_png_slices_and_height_colours_follow_the_occupied_band(make_map, rng, tmp_path):
+    from tibki.exports import height_limits, slice_levels
+
+    m, tops = outdoor_map(make_map, rng)
+    table = m.extract()
+    occupied = table.state == OCCUPIED
+    assert occupied.sum() == len(table)
+    levels = slice_levels(table.keys[:, 2], occupied)
+    assert len(levels) == 3 and np.all((levels >= 0) & (levels <= 9))  # inside the band, not in empty air
+    assert list(levels) == sorted(levels) and levels[0] < levels[-1]
+    top_heights = [(t + 0.5) * 0.2 for t in tops] + [20.1, 24.1, -9.9]  # what the top-down panel shows
+    low, high = height_limits(top_heights)
+    assert 0.7 - 1e-6 <= low < high <= 1.9 + 1e-6  # the outliers at 24 m and -10 m set no limit
+    path = export_map(m, "png", tmp_path / "m.png")
+    assert path.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_height_colours_of_a_map_without_occupied_voxels(make_map):
+    from tibki.exports import height_limits, slice_levels
+
+    assert height_limits([]) == (0.0, 1.0)
+    assert list(slice_levels(np.array([4, 5, 6]), np.zeros(3, bool))) == [4, 5, 6]
+    assert list(slice_levels(np.zeros(0, int), np.zeros(0, bool))) == [0, 0, 0]

@@ -72,3 +72,54 @@ def test_not_a_map_and_other_versions(tmp_path):
         mapfile.read_map_file(text)
     with pytest.raises(MapFileError, match="does not exist"):
         mapfile.read_map_file(tmp_path / "missing.npz")
+
+
+def test_a_text_file_is_not_called_a_pickle(tmp_path):
+    text = tmp_path / "notes.npz"
+    text.write_text("hello")
+    with pytest.raises(MapFileError, match="notes.npz.*not an .npz archive") as caught:
+        mapfile.read_map_file(text)
+    assert "pickle" not in str(caught.value)
+
+
+def test_duplicate_voxel_keys_are_refused(tmp_path):
+    path = tmp_path / "twice.npz"
+    keys = np.array([[0, 0, 0], [4, 5, 6], [1, 2, 3], [4, 5, 6]], np.int32)
+    mapfile.save_counts(path, MapConfig(), keys, np.ones((4, 2), np.float32))
+    with pytest.raises(MapFileError, match=r"twice.npz.*1 voxel key\(s\) more than once, e.g. \[4, 5, 6\]"):
+        mapfile.read_map_file(path)
+    mapfile.save_counts(path, MapConfig(), keys[:3], np.ones((3, 2), np.float32))
+    assert len(mapfile.read_map_file(path)["keys"]) == 3
+
+
+@pytest.mark.parametrize("interrupt", [KeyboardInterrupt, SystemExit])
+def test_an_interrupted_write_removes_its_temporary_file(tmp_path, interrupt):
+    # SystemExit is what the CLI's SIGTERM handler raises
+    def write(handle):
+        handle.write(b"half a map")
+        raise interrupt()
+
+    with pytest.raises(interrupt):
+        mapfile.atomic_write(tmp_path / "map.npz", write)
+    assert os.listdir(tmp_path) == []
+
+
+def test_stale_temporaries_are_recognised_and_removed(tmp_path):
+    seen = []
+    mapfile.atomic_write(tmp_path / "map.npz", lambda handle: seen.extend(os.listdir(tmp_path)))
+    assert len(seen) == 1 and seen[0].startswith(".map.npz.") and mapfile.TEMP_MARK in seen[0]
+    (tmp_path / "tiles").mkdir()
+    stale = [tmp_path / seen[0], mapfile.temp_path(tmp_path / "map.ply", ".ply"),
+             mapfile.temp_path(tmp_path / "tiles" / "t.npz")]
+    for path in stale:
+        path.write_bytes(b"left by kill -9")
+    (tmp_path / "keep.tmp").write_text("not ours")
+    assert sorted(mapfile.remove_stale_temps(tmp_path)) == sorted(stale)
+    assert sorted(os.listdir(tmp_path)) == ["keep.tmp", "map.npz", "tiles"]
+
+
+def test_a_write_into_a_missing_folder_names_the_target(tmp_path):
+    target = tmp_path / "no" / "such" / "map.npz"
+    with pytest.raises(FileNotFoundError) as caught:
+        mapfile.atomic_write(target, lambda handle: handle.write(b"x"))
+    assert caught.value.filename == str(target)

@@ -1,4 +1,5 @@
 """Exports of a map's observed voxels: CSV, PLY (open3d), OctoMap .bt (pyoctomap), PNG (matplotlib)."""
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +29,11 @@ def check_export(fmt: str, dim: int = None) -> None:
     for module in needs.get(fmt, ()):
         try:
             __import__(module)
-        except ImportError:
-            raise ExportError(f"{fmt} export needs {module}: pip install 'tibki[io]'") from None
+        except ImportError as exc:
+            if importlib.util.find_spec(module) is None:
+                raise ExportError(f"{fmt} export needs {module}: pip install 'tibki[io]'") from None
+            # installed but broken, e.g. open3d's wheel without the system's libusb-1.0
+            raise ExportError(f"{fmt} export needs {module}, which is installed but does not import: {exc}") from None
 
 
 def export_map(bki_map, fmt: str, path, color_by: str = "height") -> Path:

@@ -83,11 +83,14 @@ def read_map_file(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise MapFileError(f"map file '{path}' does not exist")
+    with open(path, "rb") as handle:
+        if handle.read(2) != b"PK":  # numpy would call anything else a pickle and suggest allow_pickle
+            raise MapFileError(f"'{path}' is not a tibki map file: it is not an .npz archive")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-        raise MapFileError(f"'{path}' is not a readable tibki map file (truncated or not .npz): {exc}") from None
+        raise MapFileError(f"'{path}' is not a readable tibki map file (truncated?): {exc}") from None
     missing = [name for name in _REQUIRED if name not in arrays]
     if missing:
         raise MapFileError(f"'{path}' is not a tibki map file: it lacks {missing}")
