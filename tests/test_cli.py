@@ -95,7 +95,7 @@ def test_a_scan_with_no_usable_point_is_warned_about(two_scans, tmp_path):
 def test_nothing_fused_is_an_error(two_scans, tmp_path, case):
     points = two_scans[0][0]
     replace = {"all_nan": {0: np.full_like(points, np.nan), 1: np.full_like(points, np.nan)},
-               "out_of_extent": {0: points + [2000.0, 0, 0], 1: points + [0, 0, 500.0]},
+               "out_of_extent": {0: points + [1e7, 0, 0], 1: points + [0, 0, -1e7]},
                "all_skipped": {}}[case]
     folder = write_scans_with_points(tmp_path / "scans", two_scans, replace)
     if case == "all_skipped":
@@ -299,3 +299,31 @@ def test_fuse_a_carmen_log_into_a_2d_map(tmp_path):
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["voxels_by_state"]["occupied"] > 0
     assert yaml.safe_load((tmp_path / "o" / "config.yaml").read_text())["dim"] == 2
+
+
+def test_the_scan_fingerprint_covers_the_held_scans_and_the_dataset_files(tmp_path):
+    import shutil
+
+    from tibki.pipeline import scan_fingerprint
+    from tibki.readers.scan import ScanReader
+
+    class Files(ScanReader):
+        def __init__(self, folder):
+            self.files = sorted(folder.glob("*.bin"))
+
+    folder = tmp_path / "seq"
+    folder.mkdir()
+    for i in range(3):
+        (folder / f"{i}.bin").write_bytes(b"x" * (10 + i))
+    (folder / "poses.txt").write_text("1 0 0 0\n")
+    held = scan_fingerprint(folder, Files(folder), [0, 1])
+    shutil.copytree(folder, tmp_path / "copy")
+    assert scan_fingerprint(tmp_path / "copy", Files(tmp_path / "copy"), [0, 1]) == held  # names relative
+    (folder / "2.bin").write_bytes(b"fixed later")  # not held: may change
+    assert scan_fingerprint(folder, Files(folder), [0, 1]) == held
+    assert scan_fingerprint(folder, Files(folder), [0, 2]) != held
+    (folder / "poses.txt").write_text("1 0 0 0.5\n")
+    assert scan_fingerprint(folder, Files(folder), [0, 1]) != held
+    (folder / "poses.txt").write_text("1 0 0 0\n")
+    (folder / "1.bin").write_bytes(b"y" * 12)
+    assert scan_fingerprint(folder, Files(folder), [0, 1]) != held

@@ -8,6 +8,7 @@ import numpy as np
 
 from .config import MapConfig
 from .errors import ConfigError, MapFileError
+from .keys import fits, pack_keys
 
 FORMAT_NAME = "tibki-map"
 FORMAT_VERSION = 1
@@ -52,10 +53,11 @@ def atomic_write(path, write) -> None:
 
 
 def remove_stale_temps(folder) -> list:
-    """Remove the temporary files (…tibki-tmp…) that a killed run left in folder and its subfolders;
-    returns their paths. Call it only where no other run is writing."""
+    """Remove the temporary files (…tibki-tmp…) that a killed run left in folder and its direct
+    subfolders (a tiled map's tiles/); returns their paths. Call it only where no other run is writing."""
     folder = Path(folder)
-    stale = [p for p in folder.rglob(f".*{TEMP_MARK}*") if p.is_file()] if folder.is_dir() else []
+    pattern = f".*{TEMP_MARK}*"
+    stale = [p for p in [*folder.glob(pattern), *folder.glob(f"*/{pattern}")] if p.is_file()]
     for path in stale:
         path.unlink()
     return stale
@@ -115,8 +117,15 @@ def _refuse_duplicate_keys(path, keys) -> None:
     """A voxel stored twice would have its counts summed on load: refuse the file instead."""
     if len(keys) < 2:
         return
-    order = np.lexsort(keys.T[::-1])
-    same = np.all(keys[order[1:]] == keys[order[:-1]], axis=1)
+    if fits(keys):
+        packed = pack_keys(keys)
+        if np.all(packed[1:] > packed[:-1]):  # saved maps are sorted: one pass, no sort
+            return
+        order = np.argsort(packed, kind="stable")
+        same = packed[order[1:]] == packed[order[:-1]]
+    else:
+        order = np.lexsort(keys.T[::-1])
+        same = np.all(keys[order[1:]] == keys[order[:-1]], axis=1)
     if same.any():
         first = keys[order[1:][same][0]].tolist()
         raise MapFileError(f"'{path}' stores {int(same.sum())} voxel key(s) more than once, e.g. {first}; "

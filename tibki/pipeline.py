@@ -197,10 +197,15 @@ def describe_selection(indices) -> str:
 
 def scan_fingerprint(dataset: Path, reader, indices) -> str:
     """A hash of what the selected scans are read from: each scan's source (relative to the dataset)
-    and the name and size of every file behind them (the dataset itself when it is one file)."""
+    and the name and size of every file behind them — the scans' own files, and the dataset itself
+    when it is one file, else its top-level files that are no scan's (poses, calibration, a bag)."""
     root = str(dataset)
     digest = hashlib.sha256()
-    files = {root} if Path(dataset).is_file() else set()
+    if Path(dataset).is_file():
+        files = {root}
+    else:
+        scan_files = {reader.source_of(i) for i in range(len(reader))}
+        files = {str(p) for p in Path(dataset).iterdir() if p.is_file() and str(p) not in scan_files}
     for index in indices:
         source = reader.source_of(index)
         digest.update((source[len(root):] if source.startswith(root) else source).encode() + b"\0")
