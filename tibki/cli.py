@@ -15,6 +15,11 @@ from tibki.errors import TibkiError
 app = typer.Typer(help="Continuous occupancy and semantic mapping by Bayesian kernel inference.",
                   no_args_is_help=True, add_completion=False)
 
+# Command-line overrides and the config fields they set.
+OVERRIDES = {"resolution": float, "sf2": float, "ell": float, "free_resolution": float, "ds_resolution": float,
+             "max_range": float, "free_thresh": float, "occupied_thresh": float, "var_thresh": float,
+             "prior_A": float, "prior_B": float, "num_class": int, "kernel": str}
+
 # --arch values: a named backend must be the one that runs; auto takes a GPU if there is one, else the CPU.
 ARCHS = ("cpu", "cuda", "vulkan", "metal", "opengl", "gpu", "auto")
 ARCH_HELP = "cpu, cuda, vulkan, metal, opengl, gpu (any GPU) or auto (a GPU if there is one, else the CPU)"
@@ -152,18 +157,21 @@ def fuse(
     from tibki.exports import check_export
     from tibki.readers import detect_format, open_dataset
 
-    fmt = fmt or detect_format(dataset)
-    reader = open_dataset(dataset, fmt, label_map=label_map, labels=labels, poses=poses)
-    base = tibki.MapConfig.from_yaml(config) if config else (tibki.preset(preset) if preset else tibki.MapConfig())
-    values = dict(resolution=resolution, sf2=sf2, ell=ell, free_resolution=free_resolution,
-                  ds_resolution=ds_resolution, max_range=max_range, free_thresh=free_thresh,
-                  occupied_thresh=occupied_thresh, var_thresh=var_thresh, prior_A=prior_a, prior_B=prior_b,
-                  num_class=num_class, kernel=kernel)
-    changes = {k: v for k, v in values.items() if v is not None}
-    dim = 2 if fmt == "carmen" else 3
-    if dim != base.dim:
-        changes["dim"] = dim
-    cfg = base.replace(**changes)
+    try:
+        fmt = fmt or detect_format(dataset)
+        reader = open_dataset(dataset, fmt, label_map=label_map, labels=labels, poses=poses)
+        base = tibki.MapConfig.from_yaml(config) if config else (tibki.preset(preset) if preset else tibki.MapConfig())
+        values = dict(resolution=resolution, sf2=sf2, ell=ell, free_resolution=free_resolution,
+                      ds_resolution=ds_resolution, max_range=max_range, free_thresh=free_thresh,
+                      occupied_thresh=occupied_thresh, var_thresh=var_thresh, prior_A=prior_a, prior_B=prior_b,
+                      num_class=num_class, kernel=kernel)
+        changes = {k: v for k, v in values.items() if v is not None}
+        dim = 2 if fmt == "carmen" else 3
+        if dim != base.dim:
+            changes["dim"] = dim
+        cfg = base.replace(**changes)
+    except tibki.TibkiError as exc:
+        _fail(str(exc))
     # Everything that can be refused is refused here, before any fusion: exports against the map's
     # dim, the scan selection, the output folder.
     exports = [e for e in export.split(",") if e]
