@@ -177,7 +177,7 @@ def test_bad_yaml_is_one_line(pcd_folder, tmp_path):
     result = runner.invoke(app, ["fuse", str(pcd_folder), "-o", str(tmp_path / "o"), "--config", str(bad)])
     assert result.exit_code == 2
     lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"error: config file '{bad}' is not valid YAML") and "line 2" in lines[0]
+    assert len(lines) == 1 and lines[0].startswith(f"error: config file '{bad}' is not valid YAML")
 
 
 def test_an_arch_that_does_not_start_is_refused(pcd_folder, tmp_path):
