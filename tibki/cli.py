@@ -33,7 +33,8 @@ class OnError(str, Enum):
 
 
 def _fail(message: str) -> None:
-    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    """`error: MESSAGE` as one line on stderr (line breaks of a YAML or library message folded), exit 2."""
+    typer.secho(f"error: {' '.join(str(message).split())}", fg=typer.colors.RED, err=True)
     raise typer.Exit(2)
 
 
@@ -43,11 +44,11 @@ def _warn(message: str) -> None:
 
 
 def one_line(exc: BaseException) -> str:
-    """An exception as one line: an OSError as its reason and file, anything else its message with
-    line breaks folded (a YAML or library message may span several)."""
+    """An exception as a message: an OSError as its reason and file, anything else its text (_fail folds
+    its line breaks)."""
     if isinstance(exc, OSError) and exc.strerror:
         return f"{exc.strerror}: '{exc.filename}'" if exc.filename else exc.strerror
-    return " ".join(str(exc).split()) or type(exc).__name__
+    return str(exc) or type(exc).__name__
 
 
 def command(*args, **kwargs):
