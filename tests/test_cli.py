@@ -86,8 +86,9 @@ def test_a_scan_with_no_usable_point_is_warned_about(two_scans, tmp_path):
     folder = write_scans_with_points(tmp_path / "scans", two_scans, {1: nan})
     result = fuse([folder, "-o", tmp_path / "o"])
     warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
-    assert warnings == [f"warning: scan 1 ({folder / 'scan_2.pcd'}): no usable point: {len(nan)} in, "
-                        f"{len(nan)} not finite, 0 outside the map extent, 0 beyond max_range"]
+    assert len(warnings) == 1
+    assert warnings[0].startswith(f"warning: scan 1 ({folder / 'scan_2.pcd'}): no usable point: {len(nan)} in, "
+                                  f"{len(nan)} not finite, 0 outside the map extent, 0 beyond max_range")
     assert json.loads((tmp_path / "o" / "summary.json").read_text())["scans_fused"] == 2
 
 

@@ -65,22 +65,30 @@ class FuseReport:
                    seconds_fuse=values["seconds_fuse"], skipped=list(values["skipped_scans"]))
 
 
+# How summaries and messages name the reasons a point is dropped (FuseReport.points_dropped's keys).
+DROP_REASONS = {"nonfinite": "not finite", "out_of_extent": "outside the map extent",
+                "max_range": "beyond max_range", "sensor_origin": "at the sensor origin"}
+
+
+def _dropped_text(dropped: dict) -> str:
+    """'3 not finite, 0 outside the map extent, …' of a {reason: count} dict."""
+    return ", ".join(f"{count} {DROP_REASONS.get(reason, reason)}" for reason, count in dropped.items())
+
+
 def unusable_scan(stats) -> Optional[str]:
     """Why a fused scan put nothing into the map (its points' fate by reason), or None when it did."""
     if stats.training_points > 0:
         return None
-    return (f"no usable point: {stats.points_in} in, {stats.dropped_nonfinite} not finite, "
-            f"{stats.dropped_out_of_extent} outside the map extent, {stats.dropped_max_range} beyond max_range")
+    dropped = {name[len("dropped_"):]: value for name, value in vars(stats).items() if name.startswith("dropped_")}
+    return f"no usable point: {stats.points_in} in, {_dropped_text(dropped)}"
 
 
 def nothing_fused(report: "FuseReport", scans: int) -> Optional[str]:
     """Why a run put nothing into the map (for the one-line error), or None when it did."""
     if report.training_points > 0:
         return None
-    dropped = report.points_dropped
     return (f"nothing was fused: {scans} scan(s) selected, {len(report.skipped)} skipped as unreadable, "
-            f"{report.points_in} points read, of which {dropped['nonfinite']} not finite, "
-            f"{dropped['out_of_extent']} outside the map extent, {dropped['max_range']} beyond max_range")
+            f"{report.points_in} points read, of which {_dropped_text(report.points_dropped)}")
 
 
 def warm_up(config: MapConfig) -> None:
