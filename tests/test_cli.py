@@ -186,10 +186,14 @@ def test_an_arch_that_does_not_start_is_refused(pcd_folder, tmp_path):
     import subprocess
     import sys
 
+    def tibki_fuse(out, arch):
+        code = "import sys; from tibki.cli import main; sys.argv[0] = 'tibki'; main()"
+        return subprocess.run([sys.executable, "-c", code, "fuse", str(pcd_folder), "-o", str(out), "--arch", arch,
+                               "--no-progress", "--threads", "1", "--scans", "0:1"],
+                              capture_output=True, text=True, timeout=300)
+
     out = tmp_path / "o"
-    code = "import sys; from tibki.cli import main; sys.argv[0] = 'tibki'; main()"
-    run = subprocess.run([sys.executable, "-c", code, "fuse", str(pcd_folder), "-o", str(out), "--arch", "cuda",
-                          "--no-progress", "--threads", "1"], capture_output=True, text=True, timeout=300)
+    run = tibki_fuse(out, "cuda")
     if run.returncode == 0:  # a machine with CUDA: it must have run there, and say so
         assert json.loads((out / "summary.json").read_text())["arch"] == "cuda"
         return
@@ -197,6 +201,11 @@ def test_an_arch_that_does_not_start_is_refused(pcd_folder, tmp_path):
     assert run.stderr.strip().splitlines()[-1] == ("error: --arch cuda: Taichi could not start cuda here and fell "
                                                    "back to cpu; pass --arch auto to accept that, or --arch cpu")
     assert not (out / "map.npz").exists()
+    run = tibki_fuse(tmp_path / "auto", "auto")  # no GPU here: auto accepts the CPU, says so, and records it
+    assert run.returncode == 0, run.stderr
+    assert "warning: --arch auto: CUDA did not start here; running on the CPU" in run.stderr
+    summary = json.loads((tmp_path / "auto" / "summary.json").read_text())
+    assert summary["arch"] == "cpu" and summary["arch_requested"] == "auto"
     result = runner.invoke(app, ["fuse", str(pcd_folder), "-o", str(out), "--arch", "tpu"])
     assert result.exit_code == 2 and "--arch must be one of cpu, cuda" in result.output
 

@@ -20,9 +20,10 @@ OVERRIDES = {"resolution": float, "sf2": float, "ell": float, "free_resolution":
              "max_range": float, "free_thresh": float, "occupied_thresh": float, "var_thresh": float,
              "prior_A": float, "prior_B": float, "num_class": int, "kernel": str}
 
-# --arch values: a named backend must be the one that runs; auto takes a GPU if there is one, else the CPU.
+# --arch values: a named backend must be the one that runs; auto takes CUDA where it starts, else the CPU
+# (not ti.gpu's list, which ends in OpenGL: on a machine without a GPU that is Mesa's software renderer).
 ARCHS = ("cpu", "cuda", "vulkan", "metal", "opengl", "gpu", "auto")
-ARCH_HELP = "cpu, cuda, vulkan, metal, opengl, gpu (any GPU) or auto (a GPU if there is one, else the CPU)"
+ARCH_HELP = "cpu, cuda, vulkan, metal, opengl, gpu (any GPU backend) or auto (CUDA where it starts, else the CPU)"
 
 
 class OnError(str, Enum):
@@ -97,11 +98,11 @@ def _start_taichi(arch: str, threads: int) -> str:
         raise TibkiError(f"--arch must be one of {', '.join(ARCHS)}, got {arch!r}")
     if tibki.taichi_initialized():
         return running_arch()  # the host chose the backend
-    tibki.init("gpu" if arch == "auto" else arch, threads=threads)
+    tibki.init("cuda" if arch == "auto" else arch, threads=threads)
     running = running_arch()
     if arch == "auto":
         if running == "cpu":
-            _warn("--arch auto: no GPU backend started here; running on the CPU")
+            _warn("--arch auto: CUDA did not start here; running on the CPU")
         return running
     if running != arch and not (arch == "gpu" and running != "cpu"):
         raise TibkiError(f"--arch {arch}: Taichi could not start {arch} here and fell back to {running}; "
@@ -211,7 +212,7 @@ def fuse(
 
     remaining = indices[done:]
     try:
-        _fuse_with_progress(pipeline, bki_map, reader, remaining, report, on_error.value, checkpoint,
+        _fuse_with_progress(bki_map, reader, remaining, report, on_error.value, checkpoint,
                             total=len(indices), done=done, progress=progress)
         empty = pipeline.nothing_fused(report, len(indices))
         if empty is not None:
@@ -227,8 +228,10 @@ def fuse(
                f"{summary['voxels_by_state']} in {report.seconds_fuse:.2f} s of fusion; wrote {outdir}/")
 
 
-def _fuse_with_progress(pipeline, bki_map, reader, indices, report, on_error, checkpoint, total, done, progress):
+def _fuse_with_progress(bki_map, reader, indices, report, on_error, checkpoint, total, done, progress):
     """pipeline.fuse_scans with a rich progress bar (or none), and a warning line per scan with no usable point."""
+    from tibki import pipeline
+
     if not progress:
         pipeline.fuse_scans(bki_map, reader, indices, report, on_error, None, checkpoint, warn=_warn)
         return

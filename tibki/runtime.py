@@ -32,7 +32,8 @@ def init(arch: str = "cpu", threads: int = 0, **kwargs) -> None:
         raise ValueError(f"unknown arch {arch!r}; choose one of {sorted(archs)}")
     if threads > 0:
         kwargs.setdefault("cpu_max_num_threads", threads)
-    if arch == "opengl" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    # "gpu" tries OpenGL too, after CUDA and Vulkan
+    if arch in ("opengl", "gpu") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         os.environ.setdefault("EGL_PLATFORM", "surfaceless")  # Mesa's EGL without a display; else a crash
     ti.init(arch=archs[arch], **kwargs)
 
