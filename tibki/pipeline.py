@@ -1,7 +1,8 @@
 """Fusing a whole dataset: scans from a reader into one map, with timing and a summary.
 
-Reads no files itself (readers do) and writes only what it is asked to (map, config,
-summary, checkpoints), so the CLI and scripts share one loop.
+Reads no scans itself (readers do; checkpoints only look at the names and sizes of the files
+behind them) and writes only what it is asked to (map, config, summary, checkpoints; at the start
+of a run it clears what a killed run left in the output folder), so the CLI and scripts share one loop.
 """
 import hashlib
 import json
