@@ -90,6 +90,14 @@ def test_duplicate_voxel_keys_are_refused(tmp_path):
         mapfile.read_map_file(path)
     mapfile.save_counts(path, MapConfig(), keys[:3], np.ones((3, 2), np.float32))
     assert len(mapfile.read_map_file(path)["keys"]) == 3
+    far = 1 << 22  # beyond what one int64 packs: the row-wise check
+    for twice in ([[0, 0, 0], [1, 2, 3], [1, 2, 3], [1, 2, 4]], [[far, 0, 0], [0, 0, 0], [far, 0, 0]]):
+        mapfile.save_counts(path, MapConfig(), np.array(twice, np.int32), np.ones((len(twice), 2), np.float32))
+        with pytest.raises(MapFileError, match="1 voxel key"):
+            mapfile.read_map_file(path)
+    mapfile.save_counts(path, MapConfig(), np.array([[0, 0, 5], [0, 1, 0], [far, 0, 0]], np.int32),
+                        np.ones((3, 2), np.float32))
+    assert len(mapfile.read_map_file(path)["keys"]) == 3
 
 
 @pytest.mark.parametrize("interrupt", [KeyboardInterrupt, SystemExit])

@@ -115,12 +115,10 @@ def read_map_file(path) -> dict:
 
 def _refuse_duplicate_keys(path, keys) -> None:
     """A voxel stored twice would have its counts summed on load: refuse the file instead."""
-    if len(keys) < 2:
+    if len(keys) < 2 or _strictly_increasing_rows(keys):  # saved maps are sorted: one pass, no sort
         return
     if fits(keys):
         packed = pack_keys(keys)
-        if np.all(packed[1:] > packed[:-1]):  # saved maps are sorted: one pass, no sort
-            return
         order = np.argsort(packed, kind="stable")
         same = packed[order[1:]] == packed[order[:-1]]
     else:
@@ -130,6 +128,15 @@ def _refuse_duplicate_keys(path, keys) -> None:
         first = keys[order[1:][same][0]].tolist()
         raise MapFileError(f"'{path}' stores {int(same.sum())} voxel key(s) more than once, e.g. {first}; "
                            f"a map file holds each voxel once")
+
+
+def _strictly_increasing_rows(keys) -> bool:
+    """Whether each row of keys (M, d) is lexicographically greater than the one before."""
+    later, earlier = keys[1:], keys[:-1]
+    greater = later[:, -1] > earlier[:, -1]
+    for axis in range(keys.shape[1] - 2, -1, -1):  # decided by the first axis that differs
+        greater = (later[:, axis] > earlier[:, axis]) | ((later[:, axis] == earlier[:, axis]) & greater)
+    return bool(greater.all())
 
 
 def load_map(path):
