@@ -24,3 +24,7 @@ class MapFileError(TibkiError):
 class InputWarning(UserWarning):
     """Input that tibki reads anyway, but not as it stands (extra tokens, bad records skipped, …);
     each message names the file and says what was done."""
+
+
+class ExportError(TibkiError):
+    """An export format is unknown, needs a library that is not installed, or does not fit the map."""

@@ -58,6 +58,6 @@ def dropped_warning(points_in: int, dropped_out_of_extent: int, config: MapConfi
     if not dropped_out_of_extent:
         return None
     share = dropped_out_of_extent / max(points_in, 1)
-    return (f"warning: {dropped_out_of_extent} of {points_in} points ({share:.1%}) lay outside the map extent "
+    return (f"{dropped_out_of_extent} of {points_in} points ({share:.1%}) lay outside the map extent "
             f"{[round(v, 1) for v in config.extent_m]} m around {[round(v, 1) for v in config.center_m]} and were dropped; pass --extent "
             f"and --map-center to hold them")

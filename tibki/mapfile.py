@@ -8,19 +8,32 @@ import numpy as np
 
 from .config import MapConfig
 from .errors import ConfigError, MapFileError
+from .keys import fits, pack_keys
 
 FORMAT_NAME = "tibki-map"
 FORMAT_VERSION = 1
 _REQUIRED = ("format", "version", "config", "keys", "counts")
+TEMP_MARK = ".tibki-tmp"  # in the name of every temporary file tibki writes beside its target
+
+
+def temp_path(path, suffix: str = "") -> Path:
+    """The fixed temporary name beside `path` for writers that take a file name: .NAME.tibki-tmpSUFFIX."""
+    path = Path(path)
+    return path.with_name(f".{path.name}{TEMP_MARK}{suffix}")
 
 
 def atomic_write(path, write) -> None:
     """Call write(file_object) on a temporary file beside `path`, then rename it over `path`.
 
-    If writing fails, the temporary file is removed and an existing `path` is untouched.
+    If writing fails (an exception, Ctrl-C or SIGTERM through the CLI), the temporary file
+    (.NAME.XXXXXXXX.tibki-tmp) is removed and an existing `path` is untouched. An OSError names
+    `path`, not the temporary file. A kill -9 can leave the temporary behind: remove_stale_temps.
     """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_MARK, dir=path.parent or ".")
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a saved file gets the usual permissions
@@ -29,11 +42,25 @@ def atomic_write(path, write) -> None:
             write(handle)
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def remove_stale_temps(folder) -> list:
+    """Remove the temporary files (…tibki-tmp…) that a killed run left in folder and its direct
+    subfolders (a tiled map's tiles/); returns their paths. Call it only where no other run is writing."""
+    folder = Path(folder)
+    pattern = f".*{TEMP_MARK}*"
+    stale = [p for p in [*folder.glob(pattern), *folder.glob(f"*/{pattern}")] if p.is_file()]
+    for path in stale:
+        path.unlink()
+    return stale
 
 
 def save_map(bki_map, path) -> None:
@@ -58,11 +85,14 @@ def read_map_file(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise MapFileError(f"map file '{path}' does not exist")
+    with open(path, "rb") as handle:
+        if handle.read(2) != b"PK":  # numpy would call anything else a pickle and suggest allow_pickle
+            raise MapFileError(f"'{path}' is not a tibki map file: it is not an .npz archive")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-        raise MapFileError(f"'{path}' is not a readable tibki map file (truncated or not .npz): {exc}") from None
+        raise MapFileError(f"'{path}' is not a readable tibki map file (truncated?): {exc}") from None
     missing = [name for name in _REQUIRED if name not in arrays]
     if missing:
         raise MapFileError(f"'{path}' is not a tibki map file: it lacks {missing}")
@@ -79,7 +109,34 @@ def read_map_file(path) -> dict:
     if keys.ndim != 2 or keys.shape[1] != cfg.dim or counts.shape != (len(keys), cfg.num_class):
         raise MapFileError(f"'{path}': keys {keys.shape} and counts {counts.shape} do not fit a "
                            f"{cfg.dim}-D map of {cfg.num_class} classes")
+    _refuse_duplicate_keys(path, keys)
     return arrays
+
+
+def _refuse_duplicate_keys(path, keys) -> None:
+    """A voxel stored twice would have its counts summed on load: refuse the file instead."""
+    if len(keys) < 2 or _strictly_increasing_rows(keys):  # saved maps are sorted: one pass, no sort
+        return
+    if fits(keys):
+        packed = pack_keys(keys)
+        order = np.argsort(packed, kind="stable")
+        same = packed[order[1:]] == packed[order[:-1]]
+    else:
+        order = np.lexsort(keys.T[::-1])
+        same = np.all(keys[order[1:]] == keys[order[:-1]], axis=1)
+    if same.any():
+        first = keys[order[1:][same][0]].tolist()
+        raise MapFileError(f"'{path}' stores {int(same.sum())} voxel key(s) more than once, e.g. {first}; "
+                           f"a map file holds each voxel once")
+
+
+def _strictly_increasing_rows(keys) -> bool:
+    """Whether each row of keys (M, d) is lexicographically greater than the one before."""
+    later, earlier = keys[1:], keys[:-1]
+    greater = later[:, -1] > earlier[:, -1]
+    for axis in range(keys.shape[1] - 2, -1, -1):  # decided by the first axis that differs
+        greater = (later[:, axis] > earlier[:, axis]) | ((later[:, axis] == earlier[:, axis]) & greater)
+    return bool(greater.all())
 
 
 def load_map(path):

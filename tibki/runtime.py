@@ -31,7 +31,8 @@ def init(arch: str = "cpu", threads: int = 0, **kwargs) -> None:
         raise ValueError(f"unknown arch {arch!r}; choose one of {sorted(archs)}")
     if threads > 0:
         kwargs.setdefault("cpu_max_num_threads", threads)
-    if arch == "opengl" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    # "gpu" tries OpenGL too, after CUDA and Vulkan
+    if arch in ("opengl", "gpu") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         os.environ.setdefault("EGL_PLATFORM", "surfaceless")  # Mesa's EGL without a display; else a crash
     ti.init(arch=archs[arch], **kwargs)
 
@@ -40,3 +41,11 @@ def pointer_snodes_supported() -> bool:
     """Whether the initialised backend has pointer SNodes (CPU and CUDA; not Vulkan, Metal, OpenGL)."""
     require_taichi()
     return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64, ti.cuda)
+
+
+def running_arch() -> str:
+    """The backend Taichi actually runs on, by tibki's names: 'cpu' (x64 or arm64), 'cuda', 'vulkan',
+    'metal', 'opengl', …. Taichi falls back to the CPU without an error when a backend is missing."""
+    require_taichi()
+    arch = ti.lang.impl.current_cfg().arch
+    return "cpu" if arch in (ti.x64, ti.arm64) else arch.name
