@@ -110,7 +110,11 @@ def test_nothing_fused_is_an_error(two_scans, tmp_path, case):
     expected = {"all_nan": f"{2 * len(points)} not finite", "out_of_extent": f"{2 * len(points)} outside the map extent",
                 "all_skipped": "2 skipped as unreadable"}[case]
     assert expected in error
-    assert sum(line.startswith("warning:") for line in result.stderr.splitlines()) == (0 if case == "all_skipped" else 2)
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    # one per scan with no usable point, and for out_of_extent the count and share of dropped points
+    assert len(warnings) == {"all_skipped": 0, "all_nan": 2, "out_of_extent": 3}[case]
+    if case == "out_of_extent":
+        assert f"{2 * len(points)} of {2 * len(points)} points (100.0%) lay outside the map extent" in warnings[-1]
     assert not (out / "map.npz").exists() and not (out / "summary.json").exists()
 
 

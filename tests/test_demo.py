@@ -128,15 +128,21 @@ def test_kernel_inference_beats_counting_on_every_world(make_map):
 def test_semantic_occupancy_marginal_equals_the_occupancy_map(make_map):
     world = make_world("yard", seed=1)
     scans = simulate(world, Lidar(beams=8, azimuths=120, label_confusion=0.2), loop_trajectory(world, 2))
-    occupancy, semantic = make_map(tibki.MapConfig()), make_map(tibki.MapConfig(num_class=NUM_CLASSES))
+    occupancy = make_map(tibki.MapConfig())
+    semantic = make_map(tibki.MapConfig(num_class=NUM_CLASSES))  # semantic BKI's state rule, largest α
+    marginal = make_map(tibki.MapConfig(num_class=NUM_CLASSES, state_rule="thresholds"))
     for scan in scans:
-        scan.insert_into(occupancy)
-        scan.insert_into(semantic)
-    a, b = occupancy.extract().sorted(), semantic.extract().sorted()
+        for m in (occupancy, semantic, marginal):
+            scan.insert_into(m)
+    a, b, c = occupancy.extract().sorted(), semantic.extract().sorted(), marginal.extract().sorted()
     np.testing.assert_array_equal(a.keys, b.keys)
     np.testing.assert_allclose(b.counts[:, 1:].sum(axis=1), a.counts[:, 1], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(b.prob, a.prob, atol=1e-5)
-    assert np.mean(a.state == b.state) > 0.9999
+    # with the thresholds rule asked for, the semantic map's states are the occupancy map's
+    assert np.mean(a.state == c.state) > 0.9999
+    # by largest α, a voxel is occupied exactly where some class outweighs free space
+    alpha = b.counts + np.asarray(semantic.config.class_priors)
+    np.testing.assert_array_equal(b.state == tibki.OCCUPIED, alpha.argmax(axis=1) != 0)
 
 
 def test_eval_against_an_octomap_file(demo_dir, tmp_path):

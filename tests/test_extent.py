@@ -66,3 +66,21 @@ def test_dropped_points_warning_gives_count_and_share():
     assert dropped_warning(1000, 0, MapConfig()) is None
     line = dropped_warning(25000, 9200, MapConfig())
     assert "9200 of 25000 points (36.8%)" in line and "--extent" in line and "\n" not in line
+
+
+def test_unreadable_first_scans_leave_the_choice_to_a_readable_one():
+    from tibki import ScanError
+    from tibki.readers import Scan
+
+    class BrokenFirst:
+        def __getitem__(self, index):
+            if index < 2:
+                raise ScanError(f"scan {index} is corrupt")
+            pose = np.eye(4)
+            pose[:3, 3] = [7.0, 0.0, 0.0]
+            return Scan(points=np.ones((3, 3)), pose=pose)
+
+    np.testing.assert_array_equal(dataset_origins(BrokenFirst(), [0, 1, 2]), [[7.0, 0.0, 0.0]])
+    assert dataset_origins(BrokenFirst(), [0, 1]) is None
+    cfg = MapConfig()
+    assert fit_to_data(cfg, None) == (cfg, None)

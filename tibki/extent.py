@@ -11,6 +11,7 @@ from typing import Optional
 import numpy as np
 
 from .config import MapConfig
+from .errors import TibkiError
 
 # Largest automatic extent, as a multiple of the default extent per axis (memory: module doc).
 MAX_GROWTH = 4
@@ -18,20 +19,29 @@ MAX_GROWTH = 4
 UNLIMITED_REACH_M = 120.0
 
 
-def dataset_origins(reader, indices) -> np.ndarray:
+def dataset_origins(reader, indices) -> Optional[np.ndarray]:
     """Sensor origins (M, dim) of the chosen scans: all of them where the reader knows its poses
-    without reading scans (reader.origins), else the first chosen scan's."""
+    without reading scans (reader.origins), else the first chosen scan's that can be read; None when
+    none can (the fusion loop then reports each, as --on-error says)."""
     known = reader.origins(indices) if hasattr(reader, "origins") else None
     if known is not None and len(known):
         return np.asarray(known, dtype=np.float64)
-    return np.asarray(reader[indices[0]].origin, dtype=np.float64)[None, :]
+    for index in indices:
+        try:
+            return np.asarray(reader[index].origin, dtype=np.float64)[None, :]
+        except TibkiError:
+            continue
+    return None
 
 
 def fit_to_data(config: MapConfig, origins: np.ndarray) -> tuple:
     """(config, note): the config centred on the sensor origins unless map_center is set, and with a
     horizontal extent that holds their span plus the sensor's reach unless extent is set; note says
-    what was chosen, or that the data reaches beyond the largest automatic extent (None: nothing to say)."""
+    what was chosen, or that the data reaches beyond the largest automatic extent (None: nothing to say).
+    origins None: the config as it is."""
     changes, note = {}, None
+    if origins is None:
+        return config, None
     lo, hi = origins.min(axis=0), origins.max(axis=0)
     if config.map_center is None:
         changes["map_center"] = [float(v) for v in (lo + hi) / 2]
