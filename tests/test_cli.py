@@ -341,3 +341,55 @@ def test_the_scan_fingerprint_covers_the_held_scans_and_the_dataset_files(tmp_pa
     (folder / "poses.txt").write_text("1 0 0 0\n")
     (folder / "1.bin").write_bytes(b"y" * 12)
     assert scan_fingerprint(folder, Files(folder), [0, 1]) != held
+
+
+def test_far_away_scans_fuse_to_the_map_of_the_same_scans_at_the_origin(tmp_path):
+    """Scans 5·10⁶ m out (UTM-like, float64 in their PCDs): the map centres itself on them and keeps
+    the near map's voxels; its config records the centre."""
+    from test_far_away import write_float64_pcd
+
+    shift = np.array([5.0e5, 5.0e6, 0.0])  # whole voxels, so that voxels compare one to one
+    near, far = tmp_path / "near", tmp_path / "far"
+    near.mkdir()
+    far.mkdir()
+    for i, (points, origin) in enumerate(room_scans(2), 1):
+        write_float64_pcd(near / f"s_{i}.pcd", points.astype(np.float64), origin)
+        write_float64_pcd(far / f"s_{i}.pcd", points.astype(np.float64) + shift, np.asarray(origin) + shift)
+    fuse([near, "-o", tmp_path / "n"])
+    fuse([far, "-o", tmp_path / "f"])
+    config = yaml.safe_load((tmp_path / "f" / "config.yaml").read_text())
+    assert config["map_center"][1] == pytest.approx(5.0e6, abs=100)
+    a, b = BKIMap.load(tmp_path / "n" / "map.npz"), BKIMap.load(tmp_path / "f" / "map.npz")
+    try:
+        ta, tb = a.extract(), b.extract()
+        shift_keys = np.round(shift / 0.1).astype(np.int64)
+        near_states = {tuple(k): s for k, s in zip(ta.keys.tolist(), ta.state.tolist())}
+        agree = [near_states.get(tuple(k)) == s for k, s in zip((tb.keys - shift_keys).tolist(), tb.state.tolist())]
+        assert len(tb) == pytest.approx(len(ta), rel=1e-3) and np.mean(agree) >= 0.9999
+    finally:
+        a.destroy()
+        b.destroy()
+
+
+def test_original_config_files_layer_on_the_command_line(pcd_folder, tmp_path):
+    from original_configs import LA3DM_DATASET, LA3DM_METHOD, write_config
+
+    method = write_config(tmp_path, "bgkoctomap.yaml", LA3DM_METHOD)
+    dataset = write_config(tmp_path, "sim_structured.yaml", LA3DM_DATASET + "max_range: 20\n")
+    result = fuse([pcd_folder, "-o", tmp_path / "o", "--config", method, "--config", dataset,
+                   "--state-rule", "largest_alpha"])
+    config = yaml.safe_load((tmp_path / "o" / "config.yaml").read_text())
+    assert (config["ell"], config["var_thresh"], config["max_range"], config["free_margin"]) == (0.2, 100.0, 20, 0.0)
+    assert config["state_rule"] == "largest_alpha"
+    not_used = [line for line in result.stderr.splitlines() if "not used by tibki" in line]
+    assert len(not_used) == 1 and "block_depth" in not_used[0] and "topic" in not_used[0]
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--map-center", "1,x,3"], "--map-center must be comma-separated numbers"),
+    (["--extent", "100,100"], "'extent' needs 3 finite numbers"),
+    (["--state-rule", "majority"], "'state_rule' must be one of"),
+])
+def test_bad_map_placement_and_state_rule_options(pcd_folder, tmp_path, args, match):
+    result = runner.invoke(app, ["fuse", str(pcd_folder), "-o", str(tmp_path / "o"), "--no-progress", *args])
+    assert result.exit_code == 2 and match in result.stderr and len(result.stderr.strip().splitlines()) == 1

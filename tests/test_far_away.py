@@ -86,7 +86,7 @@ def test_merge_of_maps_with_other_origins(make_map):
 def write_float64_pcd(path, points, origin):
     """An ASCII PCD with F 8 coordinates (as a georeferenced export writes them)."""
     header = (f"VERSION 0.7\nFIELDS x y z\nSIZE 8 8 8\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {len(points)}\nHEIGHT 1\n"
-              f"VIEWPOINT {origin[0]!r} {origin[1]!r} {origin[2]!r} 1 0 0 0\nPOINTS {len(points)}\nDATA ascii\n")
+              f"VIEWPOINT {float(origin[0])!r} {float(origin[1])!r} {float(origin[2])!r} 1 0 0 0\nPOINTS {len(points)}\nDATA ascii\n")
     path.write_text(header + "\n".join(" ".join(repr(float(v)) for v in row) for row in points) + "\n")
 
 
