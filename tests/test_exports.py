@@ -32,6 +32,34 @@ def test_octomap_files_hold_the_map(small_map, tmp_path):
     assert full.startswith(b"# Octomap OcTree file") and b"id OcTree" in full[:200]
 
 
+def test_bt_holds_the_states_of_the_map_s_state_rule(make_map, tmp_path):
+    """A .bt leaf is free or occupied as the map's state rule says, not as OctoMap's 0.5 threshold on p
+    would: a semantic voxel whose largest α is free space but whose p is 0.6 is a free leaf, and an
+    occupancy voxel at p = 0.56 (unknown by the thresholds) is not in the tree."""
+    import pyoctomap
+
+    from tibki import FREE, UNKNOWN
+
+    rows = {2: [(0, 44), (1, 56)], 4: [(0, 40), (2, 30), (3, 30)]}
+    for num_class, counts in rows.items():
+        m = make_map(MapConfig(kernel="counting", num_class=num_class, priors=[0.001] * num_class))
+        points = [[0.05, 0.05, 0.05]] * sum(n for _, n in counts) + [[1.05, 0.05, 0.05]] * 9
+        labels = [c for c, n in counts for _ in range(n)] + [1] * 9
+        m.insert_training(points, labels)
+        table = m.extract().sorted()
+        assert table.prob[0] == pytest.approx(0.56 if num_class == 2 else 0.6, abs=1e-4)
+        assert table.state.tolist() == [UNKNOWN if num_class == 2 else FREE, OCCUPIED]
+        path = export_map(m, "bt", tmp_path / f"k{num_class}.bt")
+        tree = pyoctomap.OcTree(0.1)
+        assert tree.readBinary(str(path))
+        node = tree.search(np.array([0.05, 0.05, 0.05]))
+        if num_class == 2:
+            assert node is None
+        else:
+            assert node is not None and not tree.isNodeOccupied(node)
+        assert tree.isNodeOccupied(tree.search(np.array([1.05, 0.05, 0.05])))
+
+
 def test_ply_has_every_occupied_voxel(small_map, tmp_path):
     import trimesh
 

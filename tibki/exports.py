@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ExportError
-from .kernels.posterior import OCCUPIED, STATE_NAMES
+from .kernels.posterior import OCCUPIED, STATE_NAMES, UNKNOWN
 from .mapfile import atomic_write, temp_path
 from .ply import write_ply_points
 
@@ -134,8 +134,10 @@ def to_ply(bki_map, path, color_by: str = "height") -> None:
     write_ply_points(path, _xyz(occupied.centers), colors.astype(np.uint8))
 
 
-def octree_of(bki_map):
-    """A pyoctomap OcTree holding the log-odds of every observed voxel's occupancy probability."""
+def octree_of(bki_map, states: bool = False):
+    """A pyoctomap OcTree of the map: the log-odds of every observed voxel's occupancy probability, or
+    with states=True its state by the map's state rule (free and occupied voxels as certain leaves,
+    unknown ones left out, as OctoMap leaves out what it does not know)."""
     import pyoctomap
 
     if bki_map.dim != 3:
@@ -144,9 +146,14 @@ def octree_of(bki_map):
     tree = pyoctomap.OcTree(bki_map.resolution)
     tree.setClampingThresMin(1e-6)
     tree.setClampingThresMax(1 - 1e-6)
-    prob = np.clip(table.prob.astype(np.float64), 1e-6, 1 - 1e-6)
+    if states:
+        known = table.state != UNKNOWN
+        centers = table.centers[known]
+        prob = np.where(table.state[known] == OCCUPIED, 1 - 1e-6, 1e-6)
+    else:
+        centers, prob = table.centers, np.clip(table.prob.astype(np.float64), 1e-6, 1 - 1e-6)
     log_odds = np.log(prob / (1 - prob))
-    for center, value in zip(table.centers, log_odds):
+    for center, value in zip(centers, log_odds):
         tree.updateNode(center, float(value), True)
     tree.updateInnerOccupancy()
     return tree
@@ -157,12 +164,13 @@ def _write_octree(tree, path, binary: bool) -> None:
 
 
 def to_bt(bki_map, path) -> None:
-    """OctoMap binary tree (.bt) of every observed voxel, pruned, at the map's resolution.
+    """OctoMap binary tree (.bt) of the map's free and occupied voxels, pruned, at the map's resolution.
 
-    The .bt format stores the maximum-likelihood state of each leaf (occupied or free), which
-    octovis and ROS OctoMap tools read; use .ot (to_ot) to keep the probabilities themselves.
+    The .bt format stores one state per leaf (occupied or free), which octovis and ROS OctoMap tools
+    read: it holds each voxel's state by the map's state rule (unknown voxels are not in the tree);
+    use .ot (to_ot) to keep the probabilities themselves.
     """
-    _write_octree(octree_of(bki_map), path, binary=True)  # writeBinary thresholds and prunes
+    _write_octree(octree_of(bki_map, states=True), path, binary=True)
 
 
 def to_ot(bki_map, path) -> None:
