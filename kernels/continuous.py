@@ -3,12 +3,24 @@
 Training points are binned into cubes of side ℓ (sorted by cube coordinates), so the
 points within ℓ of a test point lie in its cube and the 3^dim neighbours around it.
 """
+import numpy as np
 import taichi as ti
 
+from .keys import pack_keys
 from .posterior import FloatTable, IntTable, Priors, StateRule, write_posterior
 from .sparse_kernel import sparse_kernel
 
-CUBE_BIAS = 1 << 20  # host-side packing of cube coordinates, 21 bits per axis, to sort them
+
+def bin_training(points: np.ndarray, labels: np.ndarray, ell: float) -> tuple:
+    """(cube coordinates (n, dim) int32 sorted lexicographically, start row of each cube and the end,
+    points and labels in cube order): the bins continuous_mass searches."""
+    cubes = np.floor(points.astype(np.float64) / ell).astype(np.int64)
+    key = pack_keys(cubes)  # packed keys sort the cubes lexicographically, as _find searches them
+    order = np.argsort(key, kind="stable")
+    _, start = np.unique(key[order], return_index=True)
+    cube_start = np.append(start, len(points)).astype(np.int32)
+    cube_coords = np.ascontiguousarray(cubes[order][start], dtype=np.int32)
+    return cube_coords, cube_start, np.ascontiguousarray(points[order]), np.ascontiguousarray(labels[order])
 
 
 @ti.func

@@ -12,14 +12,14 @@ grids of one rank, class count and dtype share an arena: one tree with SLOTS_PER
 slots stacked along axis 0. A grid is a slot; destroying a map clears its slot for the next.
 """
 import contextlib
-import os
 from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
 
 from .address import DIRECT
-from .hashed import PACK_BITS, HashedBlocks
+from .hashed import HashedBlocks
+from .keys import BITS
 from .posterior import channel_index
 
 # Node sizes matter too (measured): with 16-40 KB pointer or leaf nodes a process crashed after
@@ -30,6 +30,19 @@ POINTER_BRANCHING = {2: (2, 2, 2, 2), 3: (2, 2, 2, 2)}
 # Largest leaf block (voxels per axis) by dimension; smaller ones keep a block within 8 KB for many classes.
 MAX_LEAF_BLOCK = {2: 16, 3: 8}
 LEAF_BLOCK_BYTES = 8192
+
+
+@dataclass(frozen=True)
+class GridBudget:
+    """What grids may allocate: sparse trees in a process (Taichi 1.7.x crashes after some 16-30,
+    cf. taichi #8750) and bytes of one dense window or hashed pool. The caller chooses; tibki reads
+    TIBKI_MAX_TREES and TIBKI_DENSE_BYTES (tibki.runtime.grid_budget)."""
+
+    max_trees: int = 12
+    dense_bytes: int = 2 * 1024 ** 3
+
+
+DEFAULT_BUDGET = GridBudget()
 
 
 def block_bytes(dim: int, leaf: int, channels: int, itemsize: int = 4) -> int:
@@ -92,11 +105,9 @@ class Arena:
         if self.table is not None:
             self.table.reset()
         self.free_slots = list(range(slots - 1, -1, -1))
-        global _trees_built, _dense_trees_built
-        if layout == "sparse":
+        global _trees_built
+        if layout == "sparse":  # the heap corruption that caps trees was measured with pointer trees only
             _trees_built += 1
-        else:  # the heap corruption that caps trees was measured with pointer trees only
-            _dense_trees_built += 1
 
     def fits(self, dim: int, channels: int, dtype, shape: tuple, layout: str = "sparse") -> bool:
         """Whether a free slot of this arena can hold a grid of this kind and shape."""
@@ -139,6 +150,7 @@ class SparseGrid:
     slot: int
     key_lo: np.ndarray  # (dim,) int32
     voxels: tuple  # voxels per axis the grid covers (≤ the slot's shape)
+    budget: GridBudget = DEFAULT_BUDGET  # what a hashed pool may grow to
 
     @property
     def field(self):
@@ -221,24 +233,26 @@ class SparseGrid:
         used = self.arena.table.used if self.arena.table is not None else int(np.prod(block_counts))
         return used, block_counts
 
-    def reserve(self, blocks: np.ndarray, may_grow: bool = True) -> None:
+    def reserve(self, blocks: np.ndarray, may_grow: bool = True, budget: GridBudget = None) -> None:
         """Hashed layout: give these grid blocks (n, dim, unique) pool slots, growing the pool when full.
 
         Growing builds a larger pool, copies the blocks and destroys the old one; kernels compiled
         for the old pool's fields then no longer apply. Raises PoolFullError when the pool is full
-        and may_grow is False, and ValueError over dense_budget_bytes(); the grid is unchanged then.
+        and may_grow is False, and ValueError over budget.dense_bytes (default: the grid's own budget);
+        the grid is unchanged then.
         """
+        budget = budget or self.budget
         table = self.arena.table
         new = table.missing(blocks)
         if len(new) == 0:
             return
         needed = table.used + len(new)
-        check_pool_budget(needed, self.block_bytes)
+        check_pool_budget(needed, self.block_bytes, budget)
         if needed > table.capacity and not may_grow:
             raise PoolFullError(needed, table.capacity)
         if needed > table.capacity:
             old = self.arena
-            self.arena = _hashed_arena(self.dim, self.channels, old.dtype, needed, 2 * old.table.capacity)
+            self.arena = _hashed_arena(self.dim, self.channels, old.dtype, needed, budget, 2 * old.table.capacity)
             copy_blocks(old.field, self.arena.field, old.table.used, self.leaf, self.channels)
             self.arena.free_slots.pop()
             self.arena.table.assign(np.concatenate([old.table.blocks, new]))
@@ -314,7 +328,6 @@ SLOTS_PER_ARENA = 8
 MIN_ROUNDED_SIDE = {2: 16384, 3: 2048}
 _arenas = []
 _trees_built = 0
-_dense_trees_built = 0
 _undestroyed_trees = []  # kept referenced where the backend cannot destroy them
 
 
@@ -324,69 +337,60 @@ def trees_can_be_destroyed() -> bool:
     return arch in (ti.x64, ti.arm64, ti.cuda, ti.vulkan) or arch.name in ("dx11", "dx12")
 
 
-def max_trees() -> int:
-    """Most sparse trees a process may build (TIBKI_MAX_TREES, default 12; crashes seen from ~16)."""
-    return int(os.environ.get("TIBKI_MAX_TREES", "12"))
-
-
-def dense_budget_bytes() -> int:
-    """Largest dense window or hashed pool a map may allocate (TIBKI_DENSE_BYTES, default 2 GiB)."""
-    return int(float(os.environ.get("TIBKI_DENSE_BYTES", str(2 * 1024 ** 3))))
-
-
 MAX_POOL_VOXELS = 2 ** 31 - 1  # voxels of a dense window or hashed pool (int32 row offsets)
 INITIAL_POOL_BLOCKS = 4096  # a hashed grid's first pool: 16 MiB for 3-D occupancy; it doubles as needed
 
 
-def check_pool_budget(blocks: int, bytes_per_block: int) -> None:
-    """Raise ValueError when `blocks` leaf blocks would exceed dense_budget_bytes()."""
-    if blocks * bytes_per_block > dense_budget_bytes():
+def check_pool_budget(blocks: int, bytes_per_block: int, budget: GridBudget) -> None:
+    """Raise ValueError when `blocks` leaf blocks would exceed budget.dense_bytes."""
+    if blocks * bytes_per_block > budget.dense_bytes:
         raise ValueError(f"the map needs {blocks} blocks of {bytes_per_block} bytes "
-                         f"({blocks * bytes_per_block / 2 ** 30:.2f} GiB), over TIBKI_DENSE_BYTES = "
-                         f"{dense_budget_bytes() / 2 ** 30:.2f} GiB")
+                         f"({blocks * bytes_per_block / 2 ** 30:.2f} GiB), over the dense budget of "
+                         f"{budget.dense_bytes / 2 ** 30:.2f} GiB")
 
 
-def _hashed_arena(dim: int, channels: int, dtype, blocks: int, capacity: int = 0) -> Arena:
+def _hashed_arena(dim: int, channels: int, dtype, blocks: int, budget: GridBudget, capacity: int = 0) -> Arena:
     """A new one-slot hashed arena whose pool holds `blocks` leaf blocks: capacity (default
-    INITIAL_POOL_BLOCKS), doubled until they fit, within dense_budget_bytes()."""
+    INITIAL_POOL_BLOCKS), doubled until they fit, within budget.dense_bytes."""
     leaf = leaf_block(dim, channels)
     bytes_per_block = block_bytes(dim, leaf, channels)
-    check_pool_budget(blocks, bytes_per_block)
+    check_pool_budget(blocks, bytes_per_block, budget)
     most = MAX_POOL_VOXELS // leaf ** dim  # extraction numbers rows in int32
     if blocks > most:
         raise ValueError(f"the map needs {blocks} blocks, over the {most} of {leaf}^{dim} voxels one pool can number")
     capacity = capacity or INITIAL_POOL_BLOCKS
     while capacity < blocks:
         capacity *= 2
-    capacity = max(blocks, 1, min(capacity, dense_budget_bytes() // bytes_per_block, most))
+    capacity = max(blocks, 1, min(capacity, budget.dense_bytes // bytes_per_block, most))
     arena = Arena(dim, (capacity * leaf,) + (leaf,) * (dim - 1), channels, dtype, 1, "hashed")
     _arenas.append(arena)
     return arena
 
 
 def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
-                 at_least=None, layout: str = "sparse", pool_blocks: int = 0) -> SparseGrid:
+                 at_least=None, layout: str = "sparse", pool_blocks: int = 0,
+                 budget: GridBudget = DEFAULT_BUDGET) -> SparseGrid:
     """An empty grid covering extent_voxels voxels from key_lo: a free slot of a fitting arena.
 
     round_up builds arenas of power-of-two cubes, so that later, larger requests still fit;
     at_least (voxels per axis) is the smallest slot shape of a newly built arena. For backends
     without pointer SNodes, layout "dense" builds a dense window (one slot per arena) and
     "hashed" a pool of at least pool_blocks blocks behind a hash table, unbounded (see SparseGrid.reserve).
-    Raises RuntimeError instead of building more trees than max_trees(), and ValueError when a
-    dense window would exceed dense_budget_bytes().
+    Raises RuntimeError instead of building more trees than budget.max_trees, and ValueError when a
+    dense window would exceed budget.dense_bytes.
     """
     needed = voxels = grid_shape(dim, extent_voxels, leaf_block(dim, channels), layout)
     if layout == "dense":
         size = float(np.prod(needed, dtype=np.float64)) * max(channels, 1) * 4
-        if size > dense_budget_bytes() or np.prod(needed, dtype=np.float64) > MAX_POOL_VOXELS:
+        if size > budget.dense_bytes or np.prod(needed, dtype=np.float64) > MAX_POOL_VOXELS:
             raise ValueError(f"a dense grid of {list(needed)} voxels × {max(channels, 1)} values needs "
-                             f"{size / 2 ** 30:.1f} GiB, over TIBKI_DENSE_BYTES = {dense_budget_bytes() / 2 ** 30:.1f} "
+                             f"{size / 2 ** 30:.1f} GiB, over the dense budget of {budget.dense_bytes / 2 ** 30:.1f} "
                              f"GiB: give the map a smaller extent (MapConfig.extent)")
         round_up, at_least = False, None
     if layout == "hashed":
         leaf = leaf_block(dim, channels)
-        if max(needed) // leaf >= 2 ** PACK_BITS[dim]:
-            raise ValueError(f"a hashed grid of {list(needed)} voxels has over 2^{PACK_BITS[dim]} blocks along an "
+        if max(needed) // leaf >= 2 ** BITS[dim]:
+            raise ValueError(f"a hashed grid of {list(needed)} voxels has over 2^{BITS[dim]} blocks along an "
                              f"axis: give the map a smaller extent or a coarser resolution")
         round_up, at_least = False, None
     fitting = [a for a in _arenas if a.tree is not None and a.fits(dim, channels, dtype, needed, layout)
@@ -394,10 +398,10 @@ def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up
     if fitting:
         arena = min(fitting, key=lambda a: float(np.prod(a.slot_shape, dtype=np.float64)))
     else:
-        if layout == "sparse" and _trees_built >= max_trees():
+        if layout == "sparse" and _trees_built >= budget.max_trees:
             raise RuntimeError(
                 f"tibki has built {_trees_built} sparse Taichi trees in this process, its limit "
-                f"(TIBKI_MAX_TREES={max_trees()}): Taichi 1.7.x crashes once a process has built some "
+                f"(max_trees={budget.max_trees}): Taichi 1.7.x crashes once a process has built some "
                 f"16-30 field trees (cf. taichi #8750). Each tree holds {SLOTS_PER_ARENA} maps of one rank "
                 f"and class count; destroy maps you no longer need, or use fewer kinds of map at once.")
         if round_up:  # one power-of-two cube, large from the start, so that later requests fit
@@ -406,12 +410,12 @@ def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up
         if at_least is not None:  # build for the common size, so that later maps of it fit too
             needed = grid_shape(dim, np.maximum(needed, at_least), leaf_block(dim, channels))
         if layout == "hashed":
-            arena = _hashed_arena(dim, channels, dtype, pool_blocks)
+            arena = _hashed_arena(dim, channels, dtype, pool_blocks, budget)
         else:
             arena = Arena(dim, needed, channels, dtype, SLOTS_PER_ARENA if layout == "sparse" else 1, layout)
             _arenas.append(arena)
     return SparseGrid(arena=arena, slot=arena.free_slots.pop(), key_lo=np.asarray(key_lo, dtype=np.int32),
-                      voxels=voxels)
+                      voxels=voxels, budget=budget)
 
 
 def release_grid(grid: SparseGrid, cleared: bool = False) -> None:
@@ -424,16 +428,3 @@ def release_grid(grid: SparseGrid, cleared: bool = False) -> None:
 def trees_built() -> int:
     """Number of sparse (pointer) trees this process has built."""
     return _trees_built
-
-
-def dense_trees_built() -> int:
-    """Number of dense-layout trees this process has built (not capped by max_trees)."""
-    return _dense_trees_built
-
-
-def free_unused_arenas() -> None:
-    """Destroy arenas with no grid in use (Taichi reuses their memory, never returns it)."""
-    for arena in list(_arenas):
-        if len(arena.free_slots) == arena.slots:
-            arena.destroy()
-            _arenas.remove(arena)

@@ -9,12 +9,11 @@ compare-and-swap to insert into a hash table from many threads.
 import numpy as np
 import taichi as ti
 
+from .keys import pack_keys, unpack_keys
+
 EMPTY = -1
+BLOCK_BIAS = 0  # block coordinates are non-negative grid indices: packed as they are
 HASH_PRIMES = (73856093, 19349663, 83492791)
-# Bits per axis of a packed block coordinate (host-side membership tests).
-PACK_BITS = {2: 31, 3: 21}
-
-
 def hash_blocks(blocks: np.ndarray, mask: int) -> np.ndarray:
     """Table position of each block (n, dim): the device's i32 hash, whose low bits int64 reproduces."""
     h = np.zeros(len(blocks), np.int64)
@@ -23,28 +22,9 @@ def hash_blocks(blocks: np.ndarray, mask: int) -> np.ndarray:
     return h & mask
 
 
-def pack_blocks(blocks: np.ndarray) -> np.ndarray:
-    """One int64 per block (n, dim) of non-negative coordinates below 2^PACK_BITS[dim]."""
-    bits = PACK_BITS[blocks.shape[1]]
-    packed = np.zeros(len(blocks), np.int64)
-    for a in range(blocks.shape[1]):
-        packed = (packed << bits) | blocks[:, a].astype(np.int64)
-    return packed
-
-
-def unpack_blocks(packed: np.ndarray, dim: int) -> np.ndarray:
-    """The block coordinates (n, dim) int64 that pack_blocks packed."""
-    bits = PACK_BITS[dim]
-    out = np.empty((len(packed), dim), np.int64)
-    for a in range(dim - 1, -1, -1):
-        out[:, a] = packed & ((1 << bits) - 1)
-        packed = packed >> bits
-    return out
-
-
 def unique_blocks(blocks: np.ndarray) -> np.ndarray:
     """The distinct rows of blocks (n, dim) as int32, sorted (a 1-D unique of packed coordinates)."""
-    return unpack_blocks(np.unique(pack_blocks(blocks)), blocks.shape[1]).astype(np.int32)
+    return unpack_keys(np.unique(pack_keys(blocks, BLOCK_BIAS)), blocks.shape[1], BLOCK_BIAS).astype(np.int32)
 
 
 def build_table(blocks: np.ndarray, size: int):
@@ -89,11 +69,11 @@ def blocks_touched(points: np.ndarray, inv_res: float, key_lo: np.ndarray, radiu
     hi = np.clip(np.floor(scaled + margin).astype(np.int64) - key_lo, 0, hi_voxel) // leaf
     # many points share a lowest block: reduce to one range per lowest block (the widest; a
     # superset of the blocks needed), then enumerate the blocks of each range
-    packed = pack_blocks(lo)
+    packed = pack_keys(lo, BLOCK_BIAS)
     order = np.argsort(packed, kind="stable")
     first_lo, start = np.unique(packed[order], return_index=True)
     extent = np.maximum.reduceat((hi - lo)[order], start, axis=0)
-    lo = unpack_blocks(first_lo, dim)
+    lo = unpack_keys(first_lo, dim, BLOCK_BIAS)
     offsets = np.stack(np.meshgrid(*[np.arange(int(extent[:, a].max()) + 1) for a in range(dim)],
                                    indexing="ij"), axis=-1).reshape(-1, dim)
     blocks = np.concatenate([lo[np.all(extent >= o, axis=1)] + o for o in offsets])
@@ -124,14 +104,14 @@ class HashedBlocks:
 
     def missing(self, blocks: np.ndarray) -> np.ndarray:
         """The blocks (unique, n × dim) that have no slot yet."""
-        return blocks[~np.isin(pack_blocks(blocks), self._packed, assume_unique=True)]
+        return blocks[~np.isin(pack_keys(blocks, BLOCK_BIAS), self._packed, assume_unique=True)]
 
     def assign(self, blocks: np.ndarray) -> None:
         """Give new blocks (unique, without slots) the next slots; upload the table."""
         if len(self.blocks) + len(blocks) > self.capacity:
             raise ValueError(f"{len(self.blocks) + len(blocks)} blocks exceed the pool's {self.capacity}")
         self.blocks = np.concatenate([self.blocks, blocks.astype(np.int32)])
-        self._packed = np.sort(np.concatenate([self._packed, pack_blocks(blocks)]))
+        self._packed = np.sort(np.concatenate([self._packed, pack_keys(blocks, BLOCK_BIAS)]))
         self.upload()
 
     def reset(self) -> None:

@@ -15,12 +15,8 @@ ndarray for host kernels or a tuple of constants compiled into a MapView:
 """
 import taichi as ti
 
-FREE, OCCUPIED, UNKNOWN = 0, 1, 2
-STATE_NAMES = ("free", "occupied", "unknown")
-
-# State rules and the positions of a state-rule vector.
-THRESHOLDS, LARGEST_ALPHA = 0, 1
-RULE, FREE_THRESH, OCCUPIED_THRESH, VAR_THRESH = 0, 1, 2, 3
+from .states import FREE, FREE_THRESH, LARGEST_ALPHA, OCCUPIED, OCCUPIED_THRESH, RULE, UNKNOWN, VAR_THRESH
+from .states import STATE_NAMES, THRESHOLDS, state_rule_vector  # noqa: F401 (the module's public names)
 
 # Columns of the float and integer posterior tables the kernels fill.
 PROB, VAR, LABEL_PROB, LABEL_VAR = 0, 1, 2, 3
@@ -30,11 +26,6 @@ Priors = ti.types.ndarray(dtype=ti.f32, ndim=1)  # (K,)
 FloatTable = ti.types.ndarray(dtype=ti.f32, ndim=2)  # (M, 4)
 IntTable = ti.types.ndarray(dtype=ti.i32, ndim=2)  # (M, 3)
 StateRule = ti.types.ndarray(dtype=ti.f32, ndim=1)  # (4,): rule, free_thresh, occupied_thresh, var_thresh
-
-
-def state_rule_vector(rule: int, free_thresh: float, occupied_thresh: float, var_thresh: float) -> tuple:
-    """The state-rule vector the kernels read (a tuple; np.float32 array it for host kernels)."""
-    return (float(rule), float(free_thresh), float(occupied_thresh), float(var_thresh))
 
 
 @ti.func

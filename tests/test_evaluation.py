@@ -4,7 +4,7 @@ import pytest
 
 from tibki.evaluation import (NO_TRUTH, Scored, class_iou, compare_maps, coverage, roc_auc, roc_curve,
                               state_precision_recall, world_truth)
-from tibki.keys import pack_keys, unpack_keys
+from tibki.kernels.keys import pack_keys, unpack_keys
 from tibki.evaluation.metrics import FREE, OCCUPIED, UNKNOWN
 from tibki.sim import Primitive, World
 from tibki.sim.world import BOX, WALL

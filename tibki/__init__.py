@@ -4,12 +4,6 @@ Names are imported on first use, so `import tibki` (and `tibki --help`) does not
 Taichi's import until a map, kernel or reader is needed.
 """
 import importlib
-import importlib.util
-import os as _os
-
-if importlib.util.find_spec(__name__ + ".kernels") is None:
-    # a source checkout on sys.path without installing: kernels/ lies beside tibki/
-    __path__.append(_os.path.join(_os.path.dirname(_os.path.abspath(__file__)), _os.pardir))
 
 __version__ = "0.1.0"
 
@@ -17,8 +11,8 @@ _EXPORTS = {
     "MapConfig": "config", "PRESETS": "config", "preset": "config",
     "ConfigError": "errors", "ExtentError": "errors", "MapFileError": "errors", "ScanError": "errors",
     "TibkiError": "errors", "InputWarning": "errors",
-    "FREE": "kernels.posterior", "OCCUPIED": "kernels.posterior", "STATE_NAMES": "kernels.posterior",
-    "UNKNOWN": "kernels.posterior",
+    "FREE": "kernels.states", "OCCUPIED": "kernels.states", "STATE_NAMES": "kernels.states",
+    "UNKNOWN": "kernels.states",
     "BKIMap": "map", "init": "runtime", "taichi_initialized": "runtime",
     "ScanStats": "training", "TrainingSet": "training", "Posterior": "voxels", "VoxelTable": "voxels",
 }

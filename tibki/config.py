@@ -168,11 +168,10 @@ class MapConfig:
         return "thresholds" if self.num_class == 2 else "largest_alpha"
 
     def state_rule_vector(self) -> tuple:
-        """(rule, free_thresh, occupied_thresh, var_thresh) as the kernels read it (kernels.posterior)."""
-        from .kernels.posterior import LARGEST_ALPHA, THRESHOLDS, state_rule_vector
+        """(rule, free_thresh, occupied_thresh, var_thresh) as the kernels read it (kernels.states)."""
+        from .kernels.states import state_rule_vector
 
-        rule = LARGEST_ALPHA if self.resolved_state_rule == "largest_alpha" else THRESHOLDS
-        return state_rule_vector(rule, self.free_thresh, self.occupied_thresh, self.var_thresh)
+        return state_rule_vector(self.resolved_state_rule, self.free_thresh, self.occupied_thresh, self.var_thresh)
 
     @property
     def extent_m(self) -> tuple:

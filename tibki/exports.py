@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ExportError
-from .kernels.posterior import OCCUPIED, STATE_NAMES, UNKNOWN
+from .kernels.states import OCCUPIED, STATE_NAMES, UNKNOWN
 from .mapfile import atomic_write, temp_path
 from .ply import write_ply_points
 

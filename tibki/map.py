@@ -16,7 +16,7 @@ from .kernels import extract as extract_kernels
 from .kernels import scatter as scatter_kernels
 from .kernels.grid import PoolFullError, acquire_grid, release_grid
 from .kernels.hashed import blocks_touched, unique_blocks
-from .runtime import pointer_snodes_supported, require_taichi
+from .runtime import budget_hint, grid_budget, pointer_snodes_supported, require_taichi
 from .scan_input import apply_pose, as_labels, as_origin, as_points
 from .training import ScanStats, TrainingBuilder, TrainingSet
 from .voxels import Posterior, VoxelTable
@@ -71,9 +71,11 @@ class BKIMap:
         self.layout = cfg.layout if cfg.layout != "auto" else ("sparse" if pointer_snodes_supported() else "hashed")
         try:
             self._grid = acquire_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32, at_least=default_voxels,
-                                      layout=self.layout, pool_blocks=cfg.pool_blocks)
+                                      layout=self.layout, pool_blocks=cfg.pool_blocks, budget=grid_budget())
         except ValueError as exc:
-            raise ExtentError(str(exc)) from None
+            raise ExtentError(budget_hint(exc)) from None
+        except RuntimeError as exc:
+            raise RuntimeError(budget_hint(exc)) from None
         self._key_lo = self._grid.key_lo  # local keys, as the kernels see them
         self._field_key_lo = self._grid.field_key_lo  # what kernels index the shared field with (local keys)
         local_lo = self._key_lo * self.resolution
@@ -266,7 +268,7 @@ class BKIMap:
         if self.layout == "hashed":
             try:
                 self._grid.reserve(blocks_of(self._key_lo.astype(np.int64), self._grid.leaf),
-                                   may_grow=not any(v.alive for v in self._views))
+                                   may_grow=not any(v.alive for v in self._views), budget=grid_budget())
             except PoolFullError as exc:
                 raise ExtentError(f"{exc}, and a view() of this map exists: growing the pool would move the "
                                   f"map's fields under kernels compiled against the view. Create the map with "
@@ -367,17 +369,7 @@ class BKIMap:
         if self._bins is None and self._training:
             points, labels = self._local_training()
             self._training = [(points, labels)]
-            cubes = np.floor(points.astype(np.float64) / self.config.ell).astype(np.int64)
-            key = np.zeros(len(points), np.int64)
-            for a in range(self.dim):
-                key = key * (2 * continuous_kernels.CUBE_BIAS) + (cubes[:, a] + continuous_kernels.CUBE_BIAS)
-            order = np.argsort(key, kind="stable")
-            _, start = np.unique(key[order], return_index=True)
-            cube_start = np.append(start, len(points)).astype(np.int32)
-            # the packed keys sort the cubes lexicographically by coordinate, as the kernel searches them
-            cube_coords = np.ascontiguousarray(cubes[order][start], dtype=np.int32)
-            self._bins = (cube_coords, cube_start, np.ascontiguousarray(points[order]),
-                          np.ascontiguousarray(labels[order]))
+            self._bins = continuous_kernels.bin_training(points, labels, self.config.ell)
         return self._bins
 
     # --- combination ----------------------------------------------------------------

@@ -8,7 +8,7 @@ import numpy as np
 
 from .config import MapConfig
 from .errors import ConfigError, MapFileError
-from .keys import fits, pack_keys
+from .kernels.keys import fits, pack_keys
 
 FORMAT_NAME = "tibki-map"
 FORMAT_VERSION = 1

@@ -17,7 +17,7 @@ import numpy as np
 
 from .config import MapConfig
 from .errors import MapFileError, TibkiError
-from .kernels.posterior import STATE_NAMES
+from .kernels.states import STATE_NAMES
 from .map import BKIMap
 from .mapfile import atomic_write, remove_stale_temps
 

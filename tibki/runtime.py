@@ -49,3 +49,19 @@ def running_arch() -> str:
     require_taichi()
     arch = ti.lang.impl.current_cfg().arch
     return "cpu" if arch in (ti.x64, ti.arm64) else arch.name
+
+
+def grid_budget():
+    """The kernels' GridBudget from the environment: TIBKI_MAX_TREES (sparse trees in a process,
+    default 12) and TIBKI_DENSE_BYTES (bytes of one dense window or hashed pool, default 2 GiB)."""
+    from .kernels.grid import DEFAULT_BUDGET, GridBudget
+
+    return GridBudget(max_trees=int(os.environ.get("TIBKI_MAX_TREES", DEFAULT_BUDGET.max_trees)),
+                      dense_bytes=int(float(os.environ.get("TIBKI_DENSE_BYTES", DEFAULT_BUDGET.dense_bytes))))
+
+
+def budget_hint(exc: Exception) -> str:
+    """A grid's budget error with the environment variable that sets the budget."""
+    name = "TIBKI_MAX_TREES" if isinstance(exc, RuntimeError) else "TIBKI_DENSE_BYTES"
+    value = grid_budget().max_trees if name == "TIBKI_MAX_TREES" else grid_budget().dense_bytes
+    return f"{exc} ({name}={value} sets this budget)"

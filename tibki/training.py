@@ -14,6 +14,7 @@ import taichi as ti
 
 from .kernels import downsample as ds_kernels
 from .kernels.grid import SparseGrid, acquire_grid, release_grid
+from .runtime import budget_hint, grid_budget
 
 
 @dataclass
@@ -34,13 +35,6 @@ class ScanStats:
         """Hits plus free samples inserted."""
         return self.hits + self.free
 
-    def as_dict(self) -> dict:
-        """Counts by name."""
-        return {"points_in": self.points_in, "dropped_nonfinite": self.dropped_nonfinite,
-                "dropped_out_of_extent": self.dropped_out_of_extent,
-                "dropped_max_range": self.dropped_max_range,
-                "dropped_sensor_origin": self.dropped_sensor_origin, "hits": self.hits, "free": self.free,
-                "free_beams": self.free_beams}
 
 
 @dataclass
@@ -62,16 +56,12 @@ def _cut_beams(ends: np.ndarray, origin: np.ndarray, max_range: float) -> np.nda
 def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labels: int):
     """(centroids float32, majority labels) per cell floor(x · inv_ds) (float32 arithmetic, as the
     kernels); sums in float64; ties go to the lowest label. The numpy twin of the scratch-grid passes."""
-    from .keys import fits, pack_keys
+    from .kernels.keys import unique_rows
 
     if len(points) == 0:
         return np.empty((0, points.shape[1]), np.float32), np.empty(0, np.int32)
     cells = np.floor(points * np.float32(inv_ds)).astype(np.int64)
-    if fits(cells):
-        _, inverse = np.unique(pack_keys(cells), return_inverse=True)
-    else:
-        _, inverse = np.unique(cells, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    _, inverse = unique_rows(cells)
     count = int(inverse.max()) + 1
     totals = np.bincount(inverse, minlength=count).astype(np.float64)
     centroids = np.column_stack([np.bincount(inverse, weights=points[:, a].astype(np.float64), minlength=count)
@@ -108,12 +98,16 @@ class TrainingBuilder:
     def _scratch(self) -> SparseGrid:
         # Taken from the pool for one build() only, so every map of this geometry shares one tree.
         if self._grid is None:
-            if self.host_downsampling:  # the COUNT and WRITE passes never touch slots: a tiny dense stand-in
-                self._grid = acquire_grid(self.dim, (1,) * self.dim, np.zeros(self.dim, np.int32), 0, ti.i32,
-                                          layout="dense")
-            else:
-                # (with ds ≤ 0 the COUNT and WRITE passes never touch slots: any grid of this rank will do)
-                self._grid = acquire_grid(self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True)
+            try:
+                if self.host_downsampling:  # the COUNT and WRITE passes never touch slots: a tiny dense stand-in
+                    self._grid = acquire_grid(self.dim, (1,) * self.dim, np.zeros(self.dim, np.int32), 0, ti.i32,
+                                              layout="dense", budget=grid_budget())
+                else:
+                    # (with ds ≤ 0 the COUNT and WRITE passes never touch slots: any grid of this rank will do)
+                    self._grid = acquire_grid(self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True,
+                                              budget=grid_budget())
+            except RuntimeError as exc:
+                raise RuntimeError(budget_hint(exc)) from None
         return self._grid
 
     def destroy(self) -> None:

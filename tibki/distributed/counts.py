@@ -3,7 +3,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..keys import fits, pack_keys, unpack_keys
+from ..kernels.keys import unique_rows
 
 
 @dataclass
@@ -50,12 +50,7 @@ def merge_counts(*parts: SparseCounts) -> SparseCounts:
     training = sum(p.training_points for p in parts)
     if len(keys) == 0:
         return SparseCounts(keys, counts.astype(np.float32), scans, training)
-    if fits(keys):
-        packed, inverse = np.unique(pack_keys(keys), return_inverse=True)
-        unique = unpack_keys(packed, keys.shape[1])
-    else:
-        unique, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    unique, inverse = unique_rows(keys)
     summed = np.column_stack([np.bincount(inverse, weights=counts[:, c], minlength=len(unique))
                               for c in range(counts.shape[1])])
     return SparseCounts(unique.astype(np.int32), summed.astype(np.float32), scans, training)

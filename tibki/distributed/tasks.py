@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..keys import row_groups
+from ..kernels.keys import row_groups
 from .counts import SparseCounts
 
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from ..config import MapConfig
 from ..errors import MapFileError
-from ..keys import row_groups
+from ..kernels.keys import row_groups
 from ..voxels import Posterior, VoxelTable
 from .run import MANIFEST, TILED_FORMAT, TILED_VERSION
 from .tasks import tile_of_keys

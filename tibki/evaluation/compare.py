@@ -9,7 +9,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..keys import pack_keys, unpack_keys
+from ..kernels.keys import pack_keys, unpack_keys
 from .metrics import OCCUPIED, UNKNOWN, class_iou, coverage, roc_auc, roc_curve, state_precision_recall
 
 @dataclass

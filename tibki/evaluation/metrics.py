@@ -7,7 +7,7 @@ confusion matrix as semantic-kitti-api computes it; coverage.
 """
 import numpy as np
 
-FREE, OCCUPIED, UNKNOWN = 0, 1, 2
+from ..kernels.states import FREE, OCCUPIED, UNKNOWN  # noqa: F401 (used here and by the evaluation modules)
 
 
 def roc_curve(scores, positive):

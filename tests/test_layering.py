@@ -1,0 +1,30 @@
+"""The layers import one way: the Taichi compute layer (kernels/, installed as tibki.kernels) knows
+nothing of tibki's maps, files, config or CLI, and its states and keys do not start Taichi."""
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+KERNELS = Path(__file__).resolve().parents[1] / "kernels"
+
+
+def test_kernels_import_nothing_from_tibki():
+    offenders = []
+    for path in sorted(KERNELS.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                name = node.module or ""
+                if node.level >= 2 or name == "tibki" or name.startswith("tibki."):
+                    offenders.append(f"{path.name}: from {'.' * node.level}{name}")
+            elif isinstance(node, ast.Import):
+                offenders += [f"{path.name}: import {a.name}" for a in node.names if a.name.split(".")[0] == "tibki"]
+            elif (isinstance(node, ast.Name) and node.id in ("environ", "getenv")) or \
+                    (isinstance(node, ast.Attribute) and node.attr in ("environ", "getenv")):
+                offenders.append(f"{path.name}: reads the environment")
+    assert offenders == []
+
+
+def test_states_keys_and_config_do_not_import_taichi():
+    code = ("import sys, tibki; from tibki.kernels import states, keys; from tibki import FREE, MapConfig; "
+            "MapConfig(num_class=4).state_rule_vector(); sys.exit('taichi' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
