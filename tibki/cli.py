@@ -318,19 +318,23 @@ def demo(outdir: Path = typer.Option(Path("results/demo"), "-o", "--outdir"),
 
 @app.command("eval")
 def eval_command(maps: list[Path] = typer.Argument(..., help="tibki map .npz files, scored on the union of their voxels"),
-                 truth: str = typer.Option(..., help="world.json, sim:NAME[:SEED], an OctoMap .bt, or labelled "
-                                                     "points (.npy / .txt / .pcd: x y z class)"),
+                 truth: str = typer.Option(..., help="world.json, sim:NAME[:SEED], an OctoMap .bt, labelled "
+                                                     "points (.npy / .txt / .pcd: x y z class) or a SemanticKITTI "
+                                                     "sequence folder (velodyne/, labels/, poses.txt, calib.txt)"),
+                 label_map: Optional[Path] = typer.Option(None, "--label-map",
+                                                          help="SemanticKITTI label-map YAML (labels, learning_map): "
+                                                               "class names; a sequence's labels go through it"),
                  output: Optional[Path] = typer.Option(None, "-o", "--output", help="write the metrics as JSON"),
                  arch: str = typer.Option("cpu"), threads: int = typer.Option(0)) -> None:
-    """Score maps against ground truth: ROC/AUC, precision/recall, coverage and IoU (or the SemanticKITTI
-    point protocol for labelled points)."""
+    """Score maps against ground truth: ROC/AUC, precision/recall, coverage and IoU (or, for labelled
+    points or a SemanticKITTI sequence, the semantic BKI authors' protocol: per-class IoU, mIoU, accuracy)."""
     import tibki
     from tibki.evaluation.files import evaluate_files
     from tibki.evaluation.report import format_results
 
     _start_taichi(arch, threads)
     try:
-        results = evaluate_files(maps, truth)
+        results = evaluate_files(maps, truth, label_map)
     except (tibki.TibkiError, ValueError) as exc:
         _fail(str(exc))
     typer.echo(format_results(results))

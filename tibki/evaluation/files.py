@@ -1,11 +1,11 @@
-"""`tibki eval`: score saved maps against a world, an OctoMap file or labelled points."""
+"""`tibki eval`: score saved maps against a world, an OctoMap file, labelled points or a SemanticKITTI sequence."""
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import TibkiError
 from .compare import compare_maps, scored_bki
-from .metrics import class_iou
+from .metrics import OCCUPIED, confusion, iou_of_confusion
 from .truth import octomap_truth, point_truth, world_truth
 
 
@@ -21,8 +21,10 @@ def load_truth_world(spec: str):
     return World.load(spec)
 
 
-def evaluate_files(map_paths, truth: str) -> dict:
-    """Metrics of the maps at map_paths against `truth` (see load_truth_world; .bt; labelled points)."""
+def evaluate_files(map_paths, truth: str, label_map=None) -> dict:
+    """Metrics of the maps at map_paths against `truth` (see load_truth_world; .bt; labelled points;
+    a SemanticKITTI sequence folder). label_map: the SemanticKITTI label-map YAML, which a sequence
+    needs and which names the classes of the point protocol."""
     from ..map import BKIMap
 
     names = [Path(p).stem for p in map_paths]
@@ -37,8 +39,13 @@ def evaluate_files(map_paths, truth: str) -> dict:
             return _voxel_results(names, maps, lambda keys, res: world_truth(load_truth_world(truth), keys, res))
         if suffix in (".bt", ".ot"):
             return _voxel_results(names, maps, lambda keys, res: octomap_truth(truth, keys, res))
+        if Path(truth).is_dir():
+            from .semantickitti import SequenceTruth
+
+            sequence = SequenceTruth(truth, label_map)
+            return point_protocol(dict(zip(names, maps)), sequence, label_map)
         points, labels = point_truth(truth)
-        return point_protocol(dict(zip(names, maps)), points, labels, truth)
+        return point_protocol(dict(zip(names, maps)), [(points, labels, truth)], label_map)
     finally:
         for bki_map in maps:
             bki_map.destroy()
@@ -54,18 +61,38 @@ def _voxel_results(names, maps, truth_at) -> dict:
                         lambda keys: truth_at(keys, resolution))
 
 
-def point_protocol(maps: dict, points, labels, source: str = "labelled points") -> dict:
-    """The SemanticKITTI protocol: query each map at the labelled points, per-class IoU over classes ≥ 1.
+def point_protocol(maps: dict, scans, label_map=None) -> dict:
+    """The semantic BKI authors' SemanticKITTI protocol: query each map at every labelled point.
 
-    The predicted class is the map's class of largest α at the point's voxel (0, free, where it
-    has seen nothing), as semantic-kitti-api's iouEval scores it; truth class 0 is ignored.
+    scans: (world points (N, 3), truth classes (N,), source) per scan. The predicted class of a
+    point is its voxel's class where the map's query says OCCUPIED, else 0 (their
+    semantickitti_util.h: a voxel not occupied predicts 0), whatever state rule the map uses.
+    Truth class 0 (unlabelled) is ignored; IoU per class over all points of all scans; mIoU the
+    mean over the classes in truth or prediction (their notebook's jaccard_score); accuracy the
+    share of counted points whose class is right. label_map names the classes.
     """
-    out = {"protocol": "semantickitti", "points": int(len(points))}
-    for name, bki_map in maps.items():
-        if labels.max(initial=0) >= bki_map.num_class:
-            raise TibkiError(f"{source}: class {int(labels.max())} does not exist in map '{name}' "
-                             f"(num_class {bki_map.num_class})")
-        post = bki_map.query(np.asarray(points, np.float32)[:, :bki_map.dim])
-        predicted = np.where(post.observed, post.label, 0)
-        out[name] = class_iou(predicted, labels, bki_map.num_class, ignore=(0,))
+    from .semantickitti import class_names
+
+    num_classes = {bki_map.num_class for bki_map in maps.values()}
+    if len(num_classes) != 1:
+        raise TibkiError(f"the point protocol compares maps of one class count, got {sorted(num_classes)}")
+    num_class = num_classes.pop()
+    names = class_names(label_map, num_class) if label_map is not None else [f"class {c}" for c in range(num_class)]
+    counts = {name: np.zeros((num_class, num_class), np.int64) for name in maps}
+    points_total = scans_total = 0
+    for points, labels, source in scans:
+        labels = np.asarray(labels, np.int64)
+        if labels.max(initial=0) >= num_class:
+            raise TibkiError(f"{source}: class {int(labels.max())} does not exist in the map{'s' if len(maps) > 1 else ''} "
+                             f"(num_class {num_class})")
+        for name, bki_map in maps.items():
+            post = bki_map.query(np.asarray(points, np.float32)[:, :bki_map.dim])
+            predicted = np.where(post.state == OCCUPIED, post.label, 0)
+            counts[name] += confusion(predicted, labels, num_class)
+        points_total, scans_total = points_total + len(labels), scans_total + 1
+    truth_points = next(iter(counts.values())).sum(axis=0) if counts else np.zeros(num_class, np.int64)
+    out = {"protocol": "semantickitti", "points": int(points_total - truth_points[0]), "scans": scans_total,
+           "classes": names, "truth_points": truth_points.tolist()}
+    for name, conf in counts.items():
+        out[name] = iou_of_confusion(conf, ignore=(0,))
     return out

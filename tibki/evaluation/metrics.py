@@ -73,22 +73,35 @@ def coverage(predicted) -> float:
     return _ratio(np.sum(predicted != UNKNOWN), len(predicted))
 
 
-def class_iou(predicted, truth, num_class: int, ignore=(0,), mean_classes=None) -> dict:
-    """Per-class IoU and mIoU from the confusion matrix, as semantic-kitti-api's iouEval does.
-
-    Points or voxels whose truth is in `ignore` are left out entirely; a prediction of an
-    ignored class on another class's truth is a false negative of that class. IoU_c =
-    TP / (TP + FP + FN); mIoU is the mean over `mean_classes` (default: the classes not
-    ignored). One difference: a
-    class absent from both truth and prediction has no IoU (NaN) and is left out of the mean,
-    where the api would count it as 0 (the same whenever every class occurs, as in the benchmark).
-    """
+def confusion(predicted, truth, num_class: int) -> np.ndarray:
+    """(num_class, num_class) int64 counts, [predicted class, truth class]; classes must lie in 0 … num_class − 1."""
     predicted, truth = np.asarray(predicted, np.int64), np.asarray(truth, np.int64)
     for name, values in (("predicted", predicted), ("truth", truth)):
         if len(values) and (values.min() < 0 or values.max() >= num_class):
             raise ValueError(f"{name} classes must lie in 0 … {num_class - 1}; got {values.min()} … {values.max()}")
-    conf = np.zeros((num_class, num_class), np.int64)  # [predicted, truth]
-    np.add.at(conf, (predicted, truth), 1)
+    return np.bincount(predicted * num_class + truth, minlength=num_class * num_class).reshape(num_class, num_class)
+
+
+def class_iou(predicted, truth, num_class: int, ignore=(0,), mean_classes=None) -> dict:
+    """Per-class IoU, mIoU and accuracy of predicted against truth classes (see iou_of_confusion)."""
+    return iou_of_confusion(confusion(predicted, truth, num_class), ignore, mean_classes)
+
+
+def iou_of_confusion(conf, ignore=(0,), mean_classes=None) -> dict:
+    """Per-class IoU, mIoU and accuracy from a [predicted, truth] confusion matrix, as
+    semantic-kitti-api's iouEval does.
+
+    Points or voxels whose truth is in `ignore` are left out entirely; a prediction of an
+    ignored class on another class's truth is a false negative of that class. IoU_c =
+    TP / (TP + FP + FN); mIoU is the mean over `mean_classes` (default: the classes not
+    ignored); accuracy is the share of the counted points whose class is right. One difference
+    from the api: a class absent from both truth and prediction has no IoU (NaN) and is left out
+    of the mean, where the api would count it as 0 (the same whenever every class occurs, as in
+    the benchmark). This is how the semantic BKI authors average (sklearn's jaccard_score over
+    the classes in truth or prediction; their README's "n/a").
+    """
+    conf = np.array(conf, np.int64)
+    num_class = len(conf)
     conf[:, list(ignore)] = 0
     tp = np.diag(conf).astype(np.float64)
     fp = conf.sum(axis=1) - tp
@@ -98,7 +111,8 @@ def class_iou(predicted, truth, num_class: int, ignore=(0,), mean_classes=None) 
     iou[list(ignore)] = np.nan
     values = iou[list(mean_classes if mean_classes is not None else
                       [c for c in range(num_class) if c not in ignore])]
-    return {"iou": iou.tolist(), "miou": float(np.nanmean(values)) if np.any(np.isfinite(values)) else float("nan")}
+    return {"iou": iou.tolist(), "miou": float(np.nanmean(values)) if np.any(np.isfinite(values)) else float("nan"),
+            "accuracy": _ratio(tp.sum(), conf.sum())}
 
 
 def _ratio(numerator, denominator) -> float:

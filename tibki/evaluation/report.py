@@ -23,13 +23,25 @@ def metrics_table(results: dict, points: int = 0) -> str:
 
 
 def points_table(results: dict) -> str:
-    """SemanticKITTI point-protocol results: mIoU and per-class IoU of each map."""
-    rows = [f"SemanticKITTI protocol on {results['points']:,} labelled points (class 0 ignored)"]
-    for name, metrics in results.items():
-        if isinstance(metrics, dict):
-            classes = " ".join(f"{c}:{v:.3f}" for c, v in enumerate(metrics["iou"]) if v == v)
-            rows.append(f"{name:<18} mIoU {metrics['miou']:.3f}   {classes}")
+    """SemanticKITTI point-protocol results: one row per class (IoU of each map, n/a where the class is
+    in neither truth nor prediction), then mIoU and accuracy."""
+    maps = [name for name, metrics in results.items() if isinstance(metrics, dict)]
+    width = max([len(n) for n in results["classes"]] + [16]) + 4
+    rows = [f"SemanticKITTI protocol on {results['points']:,} labelled points of {results['scans']:,} scan"
+            f"{'s' if results['scans'] != 1 else ''} (truth class 0 ignored; a voxel not occupied predicts 0)",
+            f"{'class':<{width}}{'points':>12}" + "".join(f"{name[:14]:>16}" for name in maps)]
+    for c, name in enumerate(results["classes"]):
+        if c == 0:
+            continue
+        cells = "".join(f"{_iou_cell(results[m]['iou'][c]):>16}" for m in maps)
+        rows.append(f"{f'{c:>2} {name}':<{width}}{results['truth_points'][c]:>12,}" + cells)
+    rows.append(f"{'mIoU (classes present)':<{width}}{'':>12}" + "".join(f"{results[m]['miou']:>16.3f}" for m in maps))
+    rows.append(f"{'accuracy':<{width}}{'':>12}" + "".join(f"{results[m]['accuracy']:>16.3f}" for m in maps))
     return "\n".join(rows)
+
+
+def _iou_cell(value: float) -> str:
+    return "n/a" if value != value else f"{value:.3f}"
 
 
 def format_results(results: dict) -> str:
