@@ -27,9 +27,23 @@ from .posterior import channel_index
 # 100 made and destroyed in turn ran clean.
 # Branching of the pointer levels above the leaf blocks, by dimension (64-byte pointer nodes).
 POINTER_BRANCHING = {2: (2, 2, 2, 2), 3: (2, 2, 2, 2)}
+# Voxels per axis that a top-level cell covers at least: smaller leaf blocks get more pointer levels
+# instead of a larger top array (the top array is allocated whole, for every slot of an arena).
+MIN_TOP_SPAN = {2: 128, 3: 64}
 # Largest leaf block (voxels per axis) by dimension; smaller ones keep a block within 8 KB for many classes.
 MAX_LEAF_BLOCK = {2: 16, 3: 8}
 LEAF_BLOCK_BYTES = 8192
+# Many-class 3-D maps take 2³ leaf blocks. A map's memory is its active leaf blocks, and a block is
+# active as soon as one of its voxels is observed; per voxel a block holds 4·K bytes of counts, so the
+# empty voxels of partly observed blocks cost most where K is large. Measured with K = 20
+# (benchmarks/bench_memory.py, benchmarks/results/bench_memory.md), bytes per observed voxel, 2³ vs 4³:
+# 91.6 vs 125.2 on bench_suite's room scan, 90.1 vs 112.9 on a 6-scan street drive at 0.3 m (resident
+# memory, pointer nodes included, 167 vs 185), 112 vs 129 on sparse scans at 0.1 m; the target is
+# 4·K + 16 = 96. The counts stay f32 and exact: f16 halves them but loses up to 0.3 % of a count, drops
+# voxels of tiny mass and overflows at 65504. The update is 4-40 % slower (more blocks per ℓ-ball). For
+# few classes larger blocks win: their empty voxels cost little, their pointer nodes and loops less.
+SMALL_LEAF_CHANNELS = 8
+SMALL_LEAF = {3: 2}
 
 
 def block_bytes(dim: int, leaf: int, channels: int, itemsize: int = 4) -> int:
@@ -38,11 +52,23 @@ def block_bytes(dim: int, leaf: int, channels: int, itemsize: int = 4) -> int:
 
 
 def leaf_block(dim: int, channels: int, itemsize: int = 4) -> int:
-    """Voxels per axis of a leaf block: the largest power of two ≤ MAX_LEAF_BLOCK within 8 KB."""
+    """Voxels per axis of a leaf block: the largest power of two ≤ MAX_LEAF_BLOCK within 8 KB;
+    SMALL_LEAF[dim] for SMALL_LEAF_CHANNELS channels or more (see above)."""
     leaf = MAX_LEAF_BLOCK[dim]
     while leaf > 2 and block_bytes(dim, leaf, channels, itemsize) > LEAF_BLOCK_BYTES:
         leaf //= 2
+    if channels >= SMALL_LEAF_CHANNELS and dim in SMALL_LEAF:
+        leaf = min(leaf, SMALL_LEAF[dim])
     return leaf
+
+
+def pointer_branching(dim: int, leaf: int) -> tuple:
+    """Branching of the pointer levels above leaf blocks of `leaf` voxels per axis: POINTER_BRANCHING,
+    with levels of 2 added until a top-level cell spans MIN_TOP_SPAN voxels."""
+    branching = POINTER_BRANCHING[dim]
+    while leaf * int(np.prod(branching)) < MIN_TOP_SPAN[dim]:
+        branching = branching + (2,)
+    return branching
 
 
 @contextlib.contextmanager
@@ -67,7 +93,7 @@ class Arena:
     def __init__(self, dim: int, slot_shape: tuple, channels: int, dtype, slots: int, layout: str = "sparse"):
         self.dim, self.channels, self.dtype, self.slots, self.layout = dim, channels, dtype, slots, layout
         self.leaf = leaf_block(dim, channels)
-        branching = POINTER_BRANCHING[dim] if layout == "sparse" else ()
+        branching = pointer_branching(dim, self.leaf) if layout == "sparse" else ()
         self.span = self.leaf * int(np.prod(branching))
         self.slot_shape = tuple(int(n) for n in slot_shape)
         shape = (self.slot_shape[0] * slots,) + self.slot_shape[1:]
@@ -265,7 +291,7 @@ class SparseGrid:
 
 def grid_shape(dim: int, extent_voxels, leaf: int, layout: str = "sparse") -> tuple:
     """Voxels per axis, rounded up to whole top-level cells (whole leaf blocks when dense)."""
-    span = leaf * int(np.prod(POINTER_BRANCHING[dim])) if layout == "sparse" else leaf
+    span = leaf * int(np.prod(pointer_branching(dim, leaf))) if layout == "sparse" else leaf
     return tuple(int(-(-int(n) // span) * span) for n in extent_voxels)
 
 

@@ -1,0 +1,40 @@
+"""Many-class (K = 20) 3-D maps: their 2³ leaf blocks keep the oracle's counts, and the memory target."""
+import numpy as np
+import pytest
+
+from conftest import assert_counts_close
+from tibki import MapConfig
+from tibki.oracle import oracle_counts
+from tibki.synthetic import synthetic_scan
+
+K = 20
+
+
+@pytest.mark.parametrize("layout", ["auto", "hashed"])  # auto: the backend's own (sparse on CPU and CUDA)
+def test_k20_counts_match_the_oracle(make_map, rng, layout):
+    # ℓ = 2.5 voxels: every ball spans more than one 2³ block along each axis
+    cfg = MapConfig(num_class=K, resolution=0.1, ell=0.25, sf2=1.7, layout=layout)
+    m = make_map(cfg)
+    assert m.stats()["leaf_block"] == 2
+    points = (rng.random((3000, 3)) * 3.0 - 1.5).astype(np.float32)
+    labels = rng.integers(0, K, len(points))
+    m.insert_training(points, labels)
+    m.insert_training(points[:500], labels[:500])  # into blocks that exist
+    table = m.extract()
+    everything = np.concatenate([points, points[:500]]), np.concatenate([labels, labels[:500]])
+    keys, counts = oracle_counts(*everything, cfg.resolution, cfg.ell, cfg.sf2, K)
+    compared = assert_counts_close(keys, counts, table.keys, table.counts, rtol=1e-4, atol=1e-6 * cfg.sf2)
+    assert compared >= len(keys) > 0
+    assert m.num_observed() == len(table)
+
+
+def test_k20_map_of_a_lidar_scan_is_within_4k_plus_16_bytes_per_voxel(make_map):
+    """The memory target on bench_suite's semantic K = 20 figure: one simulated 64 × 2048 LiDAR scan of
+    the room, 0.3 m, ℓ 0.3, σ0 10 (a count of blocks and voxels, not a time; 125.7 with 4³ leaf blocks)."""
+    origin = np.array([0.0, 0.0, 1.5])
+    points, _ = synthetic_scan(origin=origin)
+    m = make_map(MapConfig(num_class=K, resolution=0.3, ell=0.3, sf2=10.0, max_range=30.0))
+    m.insert_scan(points, origin=origin, labels=np.arange(len(points)) % (K - 1) + 1)
+    stats = m.stats()
+    assert stats["observed_voxels"] > 50_000 and stats["leaf_block"] == 2
+    assert stats["bytes_per_observed_voxel"] <= 4 * K + 16
