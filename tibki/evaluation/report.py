@@ -26,7 +26,7 @@ def points_table(results: dict) -> str:
     """SemanticKITTI point-protocol results: one row per class (IoU of each map, n/a where the class is
     in neither truth nor prediction), then mIoU and accuracy."""
     maps = [name for name, metrics in results.items() if isinstance(metrics, dict)]
-    width = max([len(n) for n in results["classes"]] + [16]) + 4
+    width = max([len(n) + 3 for n in results["classes"]] + [len("mIoU (classes present)")]) + 2
     rows = [f"SemanticKITTI protocol on {results['points']:,} labelled points of {results['scans']:,} scan"
             f"{'s' if results['scans'] != 1 else ''} (truth class 0 ignored; a voxel not occupied predicts 0)",
             f"{'class':<{width}}{'points':>12}" + "".join(f"{name[:14]:>16}" for name in maps)]
