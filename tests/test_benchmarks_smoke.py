@@ -47,3 +47,23 @@ def test_bench_dask_tiny(tmp_path):
     result = load("bench_dask").main(["--tiny", "--json", str(tmp_path / "d.json")])
     assert [c["workers"] for c in result["clusters"]] == [1, 2]
     assert result["clusters"][0]["voxels"] == result["clusters"][1]["voxels"] == result["merge"]["voxels_out"]
+
+
+def test_bench_memory_tiny(tmp_path):
+    """In a process of its own: its eight candidate maps are trees of their own (see TIBKI_MAX_TREES)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_memory.py"
+    run = subprocess.run([sys.executable, str(script), "--tiny", "--json", str(tmp_path / "m.json")],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    result = json.loads((tmp_path / "m.json").read_text())
+    rows = {r["candidate"]: r for r in result["memory"]}
+    # counts, not times: 2³ blocks hold fewer empty voxels than 4³, f16 about half the bytes of f32 (it drops voxels of tiny mass)
+    assert rows["2³ f32"]["bytes_per_observed_voxel"] < rows["4³ f32"]["bytes_per_observed_voxel"]
+    assert rows["2³ f16"]["bytes_per_observed_voxel"] < 0.55 * rows["2³ f32"]["bytes_per_observed_voxel"]
+    exact = {r["candidate"]: r for r in result["exactness"]}
+    assert exact["2³ f32"]["max_rel_error"] < 1e-4 and exact["2³ f32"]["voxels_missing"] == 0
