@@ -62,7 +62,8 @@ def test_bench_memory_tiny(tmp_path):
     assert run.returncode == 0, run.stderr[-2000:]
     result = json.loads((tmp_path / "m.json").read_text())
     rows = {r["candidate"]: r for r in result["memory"]}
-    # counts, not times: 2³ blocks hold fewer empty voxels than 4³, f16 about half the bytes of f32 (it drops voxels of tiny mass)
+    # counts, not times: 2³ blocks hold fewer empty voxels than 4³; f16 about half the bytes of f32
+    # (a little more: it drops voxels of tiny mass)
     assert rows["2³ f32"]["bytes_per_observed_voxel"] < rows["4³ f32"]["bytes_per_observed_voxel"]
     assert rows["2³ f16"]["bytes_per_observed_voxel"] < 0.55 * rows["2³ f32"]["bytes_per_observed_voxel"]
     exact = {r["candidate"]: r for r in result["exactness"]}

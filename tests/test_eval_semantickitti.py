@@ -176,8 +176,12 @@ def test_bad_sequence_or_label_map_is_one_line_naming_the_file(known_map, tmp_pa
     assert "three.yaml' has no class 3" in message
     (tmp_path / "nonames.yaml").write_text(LABEL_MAP.split("learning_map:")[0].replace("labels:", "colors:")
                                            + "learning_map:" + LABEL_MAP.split("learning_map:")[1])
-    assert "nonames.yaml' has no 'labels' mapping" in run(tmp_path / "ok", "--label-map", str(tmp_path / "nonames.yaml"))
+    message = run(tmp_path / "ok", "--label-map", str(tmp_path / "nonames.yaml"))
+    assert "nonames.yaml' has no 'labels' mapping" in message
     assert "missing.yaml' does not exist" in run(tmp_path / "ok", "--label-map", str(tmp_path / "missing.yaml"))
+    (tmp_path / "five.yaml").write_text(LABEL_MAP.replace("  50: 3\n", "  50: 5\n"))
+    message = run(tmp_path / "ok", "--label-map", str(tmp_path / "five.yaml"))
+    assert ".label: class 5 does not exist in the map (num_class 4)" in message
     (tmp_path / "ok" / "poses.txt").unlink()
     assert "has no poses.txt" in run(tmp_path / "ok", "--label-map", label_map)
 

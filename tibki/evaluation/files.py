@@ -83,7 +83,8 @@ def point_protocol(maps: dict, scans, label_map=None) -> dict:
     for points, labels, source in scans:
         labels = np.asarray(labels, np.int64)
         if labels.max(initial=0) >= num_class:
-            raise TibkiError(f"{source}: class {int(labels.max())} does not exist in the map{'s' if len(maps) > 1 else ''} "
+            maps_word = "maps" if len(maps) > 1 else "map"
+            raise TibkiError(f"{source}: class {int(labels.max())} does not exist in the {maps_word} "
                              f"(num_class {num_class})")
         for name, bki_map in maps.items():
             post = bki_map.query(np.asarray(points, np.float32)[:, :bki_map.dim])

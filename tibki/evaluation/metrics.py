@@ -74,7 +74,7 @@ def coverage(predicted) -> float:
 
 
 def confusion(predicted, truth, num_class: int) -> np.ndarray:
-    """(num_class, num_class) int64 counts, [predicted class, truth class]; classes must lie in 0 … num_class − 1."""
+    """(num_class, num_class) int64 counts, [predicted class, truth class]; classes lie in 0 … num_class − 1."""
     predicted, truth = np.asarray(predicted, np.int64), np.asarray(truth, np.int64)
     for name, values in (("predicted", predicted), ("truth", truth)):
         if len(values) and (values.min() < 0 or values.max() >= num_class):

@@ -5,6 +5,10 @@ labels/NNNNNN.label (uint32, the class in the lower 16 bits), mapped to training
 label-map YAML's `learning_map`. The points go to the world frame with the sequence's poses,
 as the KITTI reader gives them to a map. Points whose training id is 0 (unlabelled) are left
 out: the semantic BKI authors' evaluation ignores them.
+
+One difference from their run: their node queries each scan again after each of the next ten
+insertions, so a scan is scored in the map of up to ten scans later; here every scan is scored
+in the map as given (usually the whole sequence fused).
 """
 from pathlib import Path
 
