@@ -38,3 +38,39 @@ def test_k20_map_of_a_lidar_scan_is_within_4k_plus_16_bytes_per_voxel(make_map):
     stats = m.stats()
     assert stats["observed_voxels"] > 50_000 and stats["leaf_block"] == 2
     assert stats["bytes_per_observed_voxel"] <= 4 * K + 16
+
+
+@pytest.mark.parametrize("layout", ["auto", "hashed"])
+def test_k20_query_view_and_file_agree_with_extract(make_map, rng, tmp_path, layout):
+    """Every reader of a 2³-block map finds the voxels extract() lists: query, the MapView @ti.func, a saved file."""
+    import taichi as ti
+
+    from tibki import BKIMap
+
+    m = make_map(MapConfig(num_class=K, resolution=0.1, ell=0.25, layout=layout))
+    points = (rng.random((2000, 3)) * 2.0).astype(np.float32)
+    m.insert_scan(points, origin=(1.0, 1.0, 1.0), labels=rng.integers(1, K, len(points)))
+    table = m.extract().sorted()
+    centres = ((table.keys + 0.5) * 0.1).astype(np.float32)
+    post = m.query(centres)
+    assert post.observed.all()
+    np.testing.assert_allclose(post.prob, table.prob, atol=1e-6)
+    np.testing.assert_array_equal(post.label, table.label)
+    m.save(tmp_path / "m.npz")
+    loaded = BKIMap.load(tmp_path / "m.npz")
+    try:
+        again = loaded.extract().sorted()
+        np.testing.assert_array_equal(again.keys, table.keys)
+        np.testing.assert_allclose(again.counts, table.counts, rtol=1e-6)
+    finally:
+        loaded.destroy()
+    view = m.view()
+    state = np.zeros(len(centres), np.int32)
+
+    @ti.kernel
+    def read(p: ti.types.ndarray(dtype=ti.f32, ndim=2), state: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        for i in range(p.shape[0]):
+            state[i] = view.state(ti.Vector([p[i, 0], p[i, 1], p[i, 2]]))
+
+    read(centres, state)
+    np.testing.assert_array_equal(state, post.state)
