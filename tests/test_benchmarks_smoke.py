@@ -49,10 +49,22 @@ def test_bench_dask_tiny(tmp_path):
     assert result["clusters"][0]["voxels"] == result["clusters"][1]["voxels"] == result["merge"]["voxels_out"]
 
 
-def test_bench_mapfile_tiny(tmp_path):
-    result = load("bench_mapfile").main(["--tiny", "--json", str(tmp_path / "m.json")])
-    assert (tmp_path / "m.json").is_file()
-    assert result["voxels"] > 0 and result["load_same_voxels"]
-    assert result["file_MB"] > 0 and result["save_MB_per_s"] > 0 and result["load_MB_per_s"] > 0
-    assert result["old_file_MB"] < result["file_MB"]  # the old save deflated; the new one stores
-    assert {c["codec"] for c in result["codecs"]} >= {"zlib-1", "zlib-6"}
+def test_bench_memory_tiny(tmp_path):
+    """In a process of its own: its eight candidate maps are trees of their own (see TIBKI_MAX_TREES)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_memory.py"
+    run = subprocess.run([sys.executable, str(script), "--tiny", "--json", str(tmp_path / "m.json")],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    result = json.loads((tmp_path / "m.json").read_text())
+    rows = {r["candidate"]: r for r in result["memory"]}
+    # counts, not times: 2³ blocks hold fewer empty voxels than 4³; f16 about half the bytes of f32
+    # (a little more: it drops voxels of tiny mass)
+    assert rows["2³ f32"]["bytes_per_observed_voxel"] < rows["4³ f32"]["bytes_per_observed_voxel"]
+    assert rows["2³ f16"]["bytes_per_observed_voxel"] < 0.55 * rows["2³ f32"]["bytes_per_observed_voxel"]
+    exact = {r["candidate"]: r for r in result["exactness"]}
+    assert exact["2³ f32"]["max_rel_error"] < 1e-4 and exact["2³ f32"]["voxels_missing"] == 0
