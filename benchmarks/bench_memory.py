@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 import tibki
-from tibki.keys import pack_keys
+from tibki.kernels.keys import pack_keys
 from tibki.kernels import grid as grid_module
 from tibki.oracle import oracle_counts
 from tibki.synthetic import RoomWorld, synthetic_scan
