@@ -393,3 +393,34 @@ def test_original_config_files_layer_on_the_command_line(pcd_folder, tmp_path):
 def test_bad_map_placement_and_state_rule_options(pcd_folder, tmp_path, args, match):
     result = runner.invoke(app, ["fuse", str(pcd_folder), "-o", str(tmp_path / "o"), "--no-progress", *args])
     assert result.exit_code == 2 and match in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_every_config_field_is_an_option_with_its_description(pcd_folder, tmp_path):
+    """The parameter options come from MapConfig's fields: none is missing, each says what it is."""
+    import dataclasses
+
+    from tibki.cli_options import config_parameters, field_help, option_name
+
+    parameters = {p.name for p in config_parameters()}
+    assert parameters == {f.name for f in dataclasses.fields(MapConfig)} - {"dim"}
+    helps = field_help()
+    assert all(helps.get(name) for name in parameters), [n for n in parameters if not helps.get(n)]
+    assert option_name("prior_A") == "--prior-a"
+    fuse([pcd_folder, "-o", tmp_path / "o", "--free-margin", "0.2", "--free-span", "3", "--max-range-free",
+          "--priors", "0.01,0.002", "--max-range", "20"])
+    config = yaml.safe_load((tmp_path / "o" / "config.yaml").read_text())
+    assert (config["free_margin"], config["free_span"], config["max_range_free"]) == (0.2, 3, True)
+    assert config["priors"] == [0.01, 0.002] and config["dim"] == 3
+
+
+def test_a_run_from_a_script_through_the_plan(pcd_folder, tmp_path):
+    """The run object that `tibki fuse` uses, without the command line: plan, then run."""
+    from tibki.fusion import FusionRun, RunHooks, plan_run
+
+    lines = []
+    plan = plan_run(pcd_folder, overrides={"resolution": 0.2, "ell": 0.4}, scans="1:3", outdir=tmp_path / "run",
+                    exports=["csv"])
+    assert plan.fmt == "pcd" and plan.indices == [1, 2] and plan.config.map_center is not None
+    summary = FusionRun(plan, hooks=RunHooks(echo=lines.append, warn=lines.append)).run()
+    assert summary["scans_fused"] == 2 and (tmp_path / "run" / "map.csv").is_file()
+    assert len(lines) == 1 and lines[0].startswith("2 scans")

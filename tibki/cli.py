@@ -1,28 +1,22 @@
 """The tibki command line: fuse a dataset into a map, inspect, configure and export maps."""
+import contextlib
 import functools
 import signal
 import sys
-import time
-from datetime import datetime
 from enum import Enum
 from pathlib import Path
 from typing import Optional
 
 import typer
 
+from tibki.cli_options import config_overrides, with_config_options
 from tibki.errors import TibkiError
 
 app = typer.Typer(help="Continuous occupancy and semantic mapping by Bayesian kernel inference.",
                   no_args_is_help=True, add_completion=False)
 
-# Command-line overrides and the config fields they set.
-OVERRIDES = {"resolution": float, "sf2": float, "ell": float, "free_resolution": float, "ds_resolution": float,
-             "max_range": float, "free_thresh": float, "occupied_thresh": float, "var_thresh": float,
-             "prior_A": float, "prior_B": float, "num_class": int, "kernel": str, "state_rule": str}
-
-# --arch values: a named backend must be the one that runs; auto takes CUDA where it starts, else the CPU
-# (not ti.gpu's list, which ends in OpenGL: on a machine without a GPU that is Mesa's software renderer).
-ARCHS = ("cpu", "cuda", "vulkan", "metal", "opengl", "gpu", "auto")
+# --arch values (runtime.BACKENDS): a named backend must be the one that runs; auto takes CUDA where it
+# starts, else the CPU (not ti.gpu's list, which ends in OpenGL: without a GPU, Mesa's software renderer).
 ARCH_HELP = "cpu, cuda, vulkan, metal, opengl, gpu (any GPU backend) or auto (CUDA where it starts, else the CPU)"
 
 
@@ -78,60 +72,18 @@ def command(*args, **kwargs):
     return register
 
 
-def _coordinates(option: str, text: Optional[str]) -> Optional[list]:
-    """'X,Y[,Z]' → [x, y(, z)] floats; TibkiError naming the option otherwise (None stays None)."""
-    if text is None:
-        return None
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise TibkiError(f"{option} must be comma-separated numbers X,Y[,Z], got {text!r}") from None
-    return values
-
-
-def _scan_indices(count: int, scans: Optional[str], stride: int, dataset) -> list:
-    """The scan indices --scans START:STOP and --stride select; refuses a selection of no scan."""
-    start, stop = 0, count
-    if scans:
-        try:
-            first, _, last = scans.partition(":")
-            start = int(first) if first else 0
-            stop = int(last) if last else count
-        except ValueError:
-            raise TibkiError(f"--scans must be START:STOP (e.g. 0:100), got {scans!r}") from None
-    if stride < 1:
-        raise TibkiError(f"--stride must be ≥ 1, got {stride}")
-    indices = list(range(max(start, 0), min(stop, count), stride))
-    if not indices:
-        raise TibkiError(f"--scans {scans or ':'} selects no scan: '{dataset}' has {count} scan(s), 0 … {count - 1}")
-    return indices
-
-
 def _start_taichi(arch: str, threads: int) -> str:
-    """Start Taichi on `arch` unless the host program already has; returns the backend that runs.
+    """Taichi on `arch` (runtime.start_backend); its note, if any, as a warning line."""
+    from tibki.runtime import start_backend
 
-    Taichi falls back to the CPU without an error when the backend is missing: a named backend
-    that does not run is refused (--arch auto accepts the fallback, with a warning)."""
-    import tibki
-    from tibki.runtime import running_arch
-
-    if arch not in ARCHS:
-        raise TibkiError(f"--arch must be one of {', '.join(ARCHS)}, got {arch!r}")
-    if tibki.taichi_initialized():
-        return running_arch()  # the host chose the backend
-    tibki.init("cuda" if arch == "auto" else arch, threads=threads)
-    running = running_arch()
-    if arch == "auto":
-        if running == "cpu":
-            _warn("--arch auto: CUDA did not start here; running on the CPU")
-        return running
-    if running != arch and not (arch == "gpu" and running != "cpu"):
-        raise TibkiError(f"--arch {arch}: Taichi could not start {arch} here and fell back to {running}; "
-                         f"pass --arch auto to accept that, or --arch {running}")
+    running, note = start_backend(arch, threads)
+    if note:
+        _warn(note)
     return running
 
 
 @command()
+@with_config_options
 def fuse(
     dataset: Path = typer.Argument(..., help="PCD / PLY / NPY folder, KITTI sequence, CARMEN log or ROS bag"),
     outdir: Optional[Path] = typer.Option(None, "-o", "--outdir", help="default: a new folder under results/"),
@@ -147,27 +99,6 @@ def fuse(
                                             help="CARMEN beams without a return: skip (default), free (free "
                                                  "space up to the no-return range, cut at max-range) or "
                                                  "free:<metres>"),
-    resolution: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
-    sf2: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
-    ell: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
-    free_resolution: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
-    ds_resolution: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
-    max_range: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
-    free_thresh: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
-    occupied_thresh: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
-    var_thresh: Optional[float] = typer.Option(None, rich_help_panel="Parameters"),
-    prior_a: Optional[float] = typer.Option(None, "--prior-a", rich_help_panel="Parameters"),
-    prior_b: Optional[float] = typer.Option(None, "--prior-b", rich_help_panel="Parameters"),
-    num_class: Optional[int] = typer.Option(None, rich_help_panel="Parameters"),
-    kernel: Optional[str] = typer.Option(None, help="sparse or counting", rich_help_panel="Parameters"),
-    map_center: Optional[str] = typer.Option(None, help="X,Y[,Z]: centre of the map (default: the middle of the "
-                                             "scans' sensor origins)", rich_help_panel="Parameters"),
-    extent: Optional[str] = typer.Option(None, help="X,Y[,Z] metres the map covers (default: 1024 × 1024 × 64 m at "
-                                         "0.1 m, widened to the sensor origins' span plus the sensor's reach)",
-                                         rich_help_panel="Parameters"),
-    state_rule: Optional[str] = typer.Option(None, help="auto (thresholds for 2 classes, largest_alpha for more), "
-                                             "thresholds (BGKOctoMap) or largest_alpha (semantic BKI)",
-                                             rich_help_panel="Parameters"),
     scans: Optional[str] = typer.Option(None, help="range START:STOP of scans to fuse"),
     stride: int = typer.Option(1, help="fuse every n-th scan"),
     arch: str = typer.Option("cpu", help=ARCH_HELP),
@@ -177,7 +108,7 @@ def fuse(
     resume: bool = typer.Option(False, help="continue from the checkpoint in OUTDIR"),
     on_error: OnError = typer.Option(OnError.raise_, help="raise, or skip a scan that cannot be read"),
     progress: bool = typer.Option(True, help="show a progress bar"),
-    workers: int = typer.Option(0, help="fuse on a local Dask cluster of N worker processes (needs tibki[dask])",
+    workers: int = typer.Option(0, help="fuse on a local Dask cluster of N worker processes (needs tibki\\[dask])",
                                 rich_help_panel="Dask"),
     scheduler: Optional[str] = typer.Option(None, help="fuse on an existing Dask cluster, e.g. tcp://host:8786",
                                             rich_help_panel="Dask"),
@@ -185,124 +116,52 @@ def fuse(
     tile_size: Optional[float] = typer.Option(None, help="write a tiled map of TILE_SIZE-metre tiles "
                                                          "(manifest.json + tiles/) instead of one map.npz",
                                               rich_help_panel="Dask"),
+    **parameters,
 ) -> None:
     """Fuse every scan of DATASET into one map: OUTDIR gets map.npz, config.yaml and summary.json
-    (written last: a run that did not finish leaves none)."""
-    started = time.perf_counter()
-    import tibki
-    from tibki import pipeline
-    from tibki.exports import check_export
-    from tibki.extent import dataset_origins, dropped_warning, fit_to_data
-    from tibki.readers import detect_format, open_dataset
+    (written last: a run that did not finish leaves none). Every map parameter has its option
+    (Parameters); the map is centred on the scans unless --map-center / --extent say otherwise."""
+    from tibki.fusion import FusionRun, RunHooks, plan_run
 
     _show_warnings_as_lines()
-    try:
-        fmt = fmt or detect_format(dataset)
-        if no_return is not None and fmt != "carmen":
-            _fail(f"--no-return is for CARMEN logs; '{dataset}' is read as {fmt}")
-        reader_options = dict(label_map=label_map, labels=labels, poses=poses, no_return=no_return,
-                              on_bad_record=on_error.value)
-        reader = open_dataset(dataset, fmt, **reader_options)
-        base = tibki.preset(preset) if preset else None
-        if config:
-            from tibki.config_files import layer_configs
+    dask = bool(workers or scheduler or tile_size)
+    if dask and (resume or checkpoint_every):
+        raise TibkiError("--checkpoint-every / --resume are for single-process runs; a Dask run recomputes lost "
+                         "chunks itself")
+    if dask and arch not in ("cpu", "auto"):
+        raise TibkiError("Dask runs use the CPU backend on every worker (--arch cpu)")
+    plan = plan_run(dataset, fmt, dict(label_map=label_map, labels=labels, poses=poses, no_return=no_return),
+                    config or (), preset, config_overrides(parameters), scans, stride, outdir,
+                    [e for e in export.split(",") if e], on_error.value)
+    for line in plan.notes:
+        typer.echo(line, err=True)
+    hooks = RunHooks(echo=typer.echo, warn=_warn, progress=_progress_bar if progress else None)
+    if dask:
+        from tibki.distributed.fusion_run import DaskFusionRun
 
-            layered = layer_configs(config, base)
-            for line in layered.messages():
-                typer.echo(line, err=True)
-            base = layered.config
-        base = base or tibki.MapConfig()
-        values = dict(resolution=resolution, sf2=sf2, ell=ell, free_resolution=free_resolution,
-                      ds_resolution=ds_resolution, max_range=max_range, free_thresh=free_thresh,
-                      occupied_thresh=occupied_thresh, var_thresh=var_thresh, prior_A=prior_a, prior_B=prior_b,
-                      num_class=num_class, kernel=kernel, state_rule=state_rule,
-                      map_center=_coordinates("--map-center", map_center), extent=_coordinates("--extent", extent))
-        changes = {k: v for k, v in values.items() if v is not None}
-        dim = 2 if fmt == "carmen" else 3
-        if dim != base.dim:
-            changes["dim"] = dim
-        cfg = base.replace(**changes)
-    except tibki.TibkiError as exc:
-        _fail(str(exc))
-    # Everything that can be refused is refused here, before any fusion: exports against the map's
-    # dim, the scan selection, the output folder.
-    exports = [e for e in export.split(",") if e]
-    for name in exports:
-        check_export(name, cfg.dim)
-    indices = _scan_indices(len(reader), scans, stride, dataset)
-    cfg, extent_note = fit_to_data(cfg, dataset_origins(reader, indices))  # where --map-center / --extent leave it open
-    if extent_note:
-        _warn(extent_note)
-    outdir = outdir or Path("results") / f"{Path(dataset).stem}-{datetime.now():%Y%m%d-%H%M%S}"
-    if workers or scheduler or tile_size:
-        if resume or checkpoint_every:
-            _fail("--checkpoint-every / --resume are for single-process runs; a Dask run recomputes lost chunks itself")
-        if arch not in ("cpu", "auto"):
-            _fail("Dask runs use the CPU backend on every worker (--arch cpu)")
-        if tile_size is not None and tile_size <= 2 * cfg.ell:
-            _fail(f"--tile-size must exceed 2·ell = {2 * cfg.ell} m, got {tile_size}")
-        if chunk_size < 1:
-            _fail(f"--chunk-size must be ≥ 1, got {chunk_size}")
-        pipeline.prepare_outdir(outdir)
-        from tibki.cli_dask import fuse_with_dask
-
-        fuse_with_dask(dataset, fmt, reader_options, indices, cfg, outdir,
-                       exports, workers, scheduler, chunk_size, tile_size, on_error.value, threads, progress, started)
-        return
-    pipeline.prepare_outdir(outdir)
-    running = _start_taichi(arch, threads)
-    pipeline.warm_up(cfg)
-
-    source = pipeline.RunSource(dataset, fmt, reader, indices)
-    resumed = pipeline.resume_checkpoint(outdir, cfg, source) if resume else None
-    if resume and resumed is None:
-        typer.echo(f"no checkpoint in {outdir}: starting from the first scan")
-    bki_map, done, report = resumed or (tibki.BKIMap(cfg), 0, pipeline.FuseReport())
-
-    def checkpoint(position):
-        if checkpoint_every and (done + position) % checkpoint_every == 0:
-            pipeline.save_checkpoint(outdir, bki_map, done + position, report, source)
-
-    remaining = indices[done:]
-    try:
-        _fuse_with_progress(bki_map, reader, remaining, report, on_error.value, checkpoint,
-                            total=len(indices), done=done, progress=progress)
-        dropped = dropped_warning(report.points_in, report.points_dropped["out_of_extent"], cfg)
-        if dropped:
-            _warn(dropped)
-        empty = pipeline.nothing_fused(report, len(indices))
-        if empty is not None:
-            raise TibkiError(f"{empty}; no map written")
-        bki_map.save(outdir / "map.npz")
-        summary = pipeline.write_run_outputs(outdir, bki_map, cfg, report, exports, outdir / "map.npz", started,
-                                             dataset=str(dataset), format=fmt, scans=len(indices), arch=running,
-                                             arch_requested=arch, threads=threads, **reader.summary())
-        pipeline.clear_checkpoint(outdir)
-    finally:
-        bki_map.destroy()
-    typer.echo(f"{report.scans_fused} scans, {report.points_in} points → {summary['voxels']} voxels "
-               f"{summary['voxels_by_state']} in {report.seconds_fuse:.2f} s of fusion; wrote {outdir}/")
+        DaskFusionRun(plan, workers, scheduler, chunk_size, tile_size, threads, hooks).run()
+    else:
+        FusionRun(plan, arch, threads, checkpoint_every, resume, hooks).run()
 
 
-def _fuse_with_progress(bki_map, reader, indices, report, on_error, checkpoint, total, done, progress):
-    """pipeline.fuse_scans with a rich progress bar (or none), and a warning line per scan with no usable point."""
-    from tibki import pipeline
-
-    if not progress:
-        pipeline.fuse_scans(bki_map, reader, indices, report, on_error, None, checkpoint, warn=_warn)
-        return
+@contextlib.contextmanager
+def _progress_bar(total: int, done: int):
+    """A rich bar of scans fused (with rates where the run reports them); yields advance(index, stats, report)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     with Progress(TextColumn("fusing"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
                   TimeRemainingColumn()) as bar:
         task = bar.add_task("fuse", total=total, completed=done, rate="")
 
-        def advance(index, stats):
-            seconds = max(report.seconds_fuse, 1e-9)
-            bar.update(task, advance=1, rate=f"{report.scans_fused / seconds:.1f} scans/s "
-                                             f"{report.points_in / seconds / 1e6:.2f} M points/s")
+        def advance(index, stats, report):
+            rate = ""
+            if report is not None:
+                seconds = max(report.seconds_fuse, 1e-9)
+                rate = (f"{report.scans_fused / seconds:.1f} scans/s "
+                        f"{report.points_in / seconds / 1e6:.2f} M points/s")
+            bar.update(task, advance=1, rate=rate)
 
-        pipeline.fuse_scans(bki_map, reader, indices, report, on_error, advance, checkpoint, warn=_warn)
+        yield advance
 
 
 @command()

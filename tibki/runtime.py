@@ -65,3 +65,27 @@ def budget_hint(exc: Exception) -> str:
     name = "TIBKI_MAX_TREES" if isinstance(exc, RuntimeError) else "TIBKI_DENSE_BYTES"
     value = grid_budget().max_trees if name == "TIBKI_MAX_TREES" else grid_budget().dense_bytes
     return f"{exc} ({name}={value} sets this budget)"
+
+
+BACKENDS = ("cpu", "cuda", "vulkan", "metal", "opengl", "gpu", "auto")
+
+
+def start_backend(arch: str, threads: int = 0) -> tuple:
+    """(backend that runs, a note or None): Taichi started on `arch` unless the host program already
+    started it (then its backend). Taichi falls back to the CPU without an error when a backend is
+    missing: a named backend that does not start is refused (TibkiError); "auto" takes CUDA where
+    it starts and the CPU otherwise, with a note."""
+    from .errors import TibkiError
+
+    if arch not in BACKENDS:
+        raise TibkiError(f"--arch must be one of {', '.join(BACKENDS)}, got {arch!r}")
+    if taichi_initialized():
+        return running_arch(), None
+    init("cuda" if arch == "auto" else arch, threads=threads)
+    running = running_arch()
+    if arch == "auto":
+        return running, ("--arch auto: CUDA did not start here; running on the CPU" if running == "cpu" else None)
+    if running != arch and not (arch == "gpu" and running != "cpu"):
+        raise TibkiError(f"--arch {arch}: Taichi could not start {arch} here and fell back to {running}; "
+                         f"pass --arch auto to accept that, or --arch {running}")
+    return running, None

@@ -126,6 +126,8 @@ class CarmenLog(ScanReader):
     code, detected when None; on_bad_record: "raise" or "skip" (see the module docstring).
     """
 
+    dim = 2
+
     def __init__(self, path, no_return: str = DEFAULT_NO_RETURN, no_return_value: float = None,
                  fov_deg: float = 180.0, on_bad_record: str = "raise"):
         self.path = Path(path)

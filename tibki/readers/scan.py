@@ -78,6 +78,7 @@ class ScanReader:
     """What every reader shares: iteration, and for file-per-scan readers len() and source_of()."""
 
     files: list = []
+    dim: int = 3  # the dimension of its scans (a 2-D laser log says 2)
 
     def __len__(self) -> int:
         return len(self.files)

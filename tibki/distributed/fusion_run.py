@@ -1,0 +1,99 @@
+"""A fusion run on Dask, with the face and the outputs of fusion.FusionRun."""
+import time
+from pathlib import Path
+
+from .. import pipeline
+from ..errors import TibkiError
+from ..fusion import RunHooks, RunPlan, finish, run_fields
+
+
+def open_client(workers: int, scheduler: str = None):
+    """(client, cluster or None): a LocalCluster of `workers` one-thread processes, or the cluster at
+    `scheduler`; TibkiError when Dask is missing or the cluster cannot be reached."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise TibkiError("--workers / --scheduler need Dask: pip install 'tibki[dask]'") from None
+    try:
+        if scheduler:
+            return Client(scheduler, timeout="20s"), None
+        cluster = LocalCluster(n_workers=max(workers, 1), threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        return Client(cluster), cluster
+    except OSError as exc:
+        raise TibkiError(f"cannot reach the Dask cluster {scheduler or '(local)'}: {exc}") from None
+
+
+class DaskFusionRun:
+    """A plan fused on Dask: a local cluster of `workers` processes or the one at `scheduler`, chunks of
+    `chunk_size` scans, one map.npz or, with tile_size (metres), a tiled map (manifest.json + tiles/).
+    Checkpoints have no place here: Dask recomputes a lost chunk from its inputs."""
+
+    def __init__(self, plan: RunPlan, workers: int = 0, scheduler: str = None, chunk_size: int = 25,
+                 tile_size: float = None, threads: int = 0, hooks: RunHooks = None):
+        if tile_size is not None and tile_size <= 2 * plan.config.ell:
+            raise TibkiError(f"--tile-size must exceed 2·ell = {2 * plan.config.ell} m, got {tile_size}")
+        if chunk_size < 1:
+            raise TibkiError(f"--chunk-size must be ≥ 1, got {chunk_size}")
+        self.plan, self.workers, self.scheduler = plan, workers, scheduler
+        self.chunk_size, self.tile_size, self.threads = chunk_size, tile_size, threads
+        self.hooks = hooks or RunHooks()
+
+    def run(self) -> dict:
+        """Fuse on the cluster, write OUTDIR and return the summary."""
+        from ..map import BKIMap
+        from ..runtime import start_backend
+        from . import DatasetSpec, TiledMap, fuse_on_dask, fuse_tiled_on_dask
+
+        plan, hooks = self.plan, self.hooks
+        pipeline.prepare_outdir(plan.outdir)
+        spec = DatasetSpec(str(Path(plan.dataset).resolve()), plan.fmt,
+                           {k: str(v) if isinstance(v, Path) else v for k, v in plan.reader_options.items()})
+        client, cluster = open_client(self.workers, self.scheduler)
+        where = self.scheduler or f"a local cluster of {max(self.workers, 1)} worker processes"
+        hooks.echo(f"fusing {len(plan.indices)} scans in chunks of {self.chunk_size} on {where}")
+        start = time.perf_counter()
+        try:
+            if self.tile_size:
+                manifest = fuse_tiled_on_dask(client, spec, plan.indices, plan.config, plan.outdir, self.tile_size,
+                                              self.chunk_size, plan.on_error, threads_per_task=self.threads or 1)
+                report = pipeline.FuseReport.from_dict(manifest["report"])
+            else:
+                counts, report = self._fuse(client, spec)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        seconds_cluster = time.perf_counter() - start
+        finish(plan, report, hooks, "" if self.tile_size else "no map written")
+        start_backend("cpu", self.threads)
+        if self.tile_size:
+            result_map = TiledMap(plan.outdir)
+        else:
+            result_map = BKIMap(plan.config)
+            result_map.add_counts(counts.keys, counts.counts)
+            result_map.scans_inserted, result_map.training_inserted = counts.scans, counts.training_points
+            result_map.save(plan.outdir / "map.npz")
+        dask_options = {"workers": self.workers, "scheduler": self.scheduler, "chunk_size": self.chunk_size,
+                        "tile_size": self.tile_size}
+        try:
+            summary = pipeline.write_run_outputs(plan.outdir, result_map, plan.config, report, plan.exports,
+                                                 plan.outdir / ("manifest.json" if self.tile_size else "map.npz"),
+                                                 plan.started, **run_fields(plan), arch="cpu",
+                                                 seconds_cluster=seconds_cluster, dask=dask_options)
+        finally:
+            result_map.destroy()
+        hooks.echo(f"{report.scans_fused} scans, {report.points_in} points → {summary['voxels']} voxels "
+                   f"{summary['voxels_by_state']} in {seconds_cluster:.2f} s on Dask; wrote {plan.outdir}/")
+        return summary
+
+    def _fuse(self, client, spec):
+        from . import fuse_on_dask
+
+        plan = self.plan
+        if self.hooks.progress is None:
+            return fuse_on_dask(client, spec, plan.indices, plan.config, self.chunk_size, plan.on_error,
+                                self.threads or 1)
+        with self.hooks.progress(len(plan.indices), 0) as advance:
+            return fuse_on_dask(client, spec, plan.indices, plan.config, self.chunk_size, plan.on_error,
+                                self.threads or 1, progress=lambda n: [advance(None, None, None) for _ in range(n)])

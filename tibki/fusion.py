@@ -1,0 +1,172 @@
+"""A fusion run, as `tibki fuse` makes it and scripts can too: plan it, then run it.
+
+`plan_run` decides and checks everything before a scan is fused (reader, config, scan selection,
+map placement, exports, output folder); `FusionRun(plan).run()` fuses in this process (checkpoints,
+resume) and `distributed.DaskFusionRun(plan, …).run()` on Dask, with the same outputs: map.npz (or a
+tiled map), config.yaml, the exports and summary.json, written last. The command line only parses
+its options into a plan and runs it; what a run says goes through `RunHooks`.
+"""
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Callable, Optional
+
+from . import pipeline
+from .config import MapConfig
+from .errors import TibkiError
+from .extent import dataset_origins, dropped_warning, fit_to_data
+
+
+@dataclass
+class RunHooks:
+    """How a run talks: echo(line) for what it did, warn(line) for what went wrong but not fatally,
+    progress(total, done) → a context manager whose value is called as advance(index, stats, report)
+    after each scan (None: no progress display)."""
+
+    echo: Callable = print
+    warn: Callable = print
+    progress: Optional[Callable] = None
+
+
+@dataclass
+class RunPlan:
+    """What a fusion run reads and writes, decided before any scan is fused."""
+
+    dataset: Path
+    fmt: str
+    reader: object
+    reader_options: dict
+    config: MapConfig
+    indices: list
+    outdir: Path
+    exports: list = field(default_factory=list)
+    on_error: str = "raise"
+    notes: list = field(default_factory=list)  # config and placement notes, printed before the run
+    started: float = field(default_factory=time.perf_counter)
+
+
+def select_scans(count: int, scans: Optional[str], stride: int, dataset) -> list:
+    """The scan indices START:STOP (either may be left out) and every stride-th pick of `count` scans;
+    refuses a selection of no scan."""
+    start, stop = 0, count
+    if scans:
+        try:
+            first, _, last = scans.partition(":")
+            start = int(first) if first else 0
+            stop = int(last) if last else count
+        except ValueError:
+            raise TibkiError(f"--scans must be START:STOP (e.g. 0:100), got {scans!r}") from None
+    if stride < 1:
+        raise TibkiError(f"--stride must be ≥ 1, got {stride}")
+    indices = list(range(max(start, 0), min(stop, count), stride))
+    if not indices:
+        raise TibkiError(f"--scans {scans or ':'} selects no scan: '{dataset}' has {count} scan(s), 0 … {count - 1}")
+    return indices
+
+
+def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files=(), preset: str = None,
+             overrides: dict = None, scans: str = None, stride: int = 1, outdir=None, exports=(),
+             on_error: str = "raise") -> RunPlan:
+    """A checked plan: the dataset's reader; the config from preset, config files (layered, later
+    wins) and overrides (MapConfig fields), in the reader's dimension; the selected scans; the map
+    centred on them unless map_center / extent say otherwise; exports that fit the map; OUTDIR
+    (default: a new folder under results/). Raises TibkiError naming what is wrong."""
+    from .config import preset as named_preset
+    from .config_files import layer_configs
+    from .exports import check_export
+    from .readers import detect_format, open_dataset
+
+    dataset = Path(dataset)
+    fmt = fmt or detect_format(dataset)
+    reader_options = {**{k: v for k, v in (reader_options or {}).items() if v is not None}, "on_bad_record": on_error}
+    if reader_options.get("no_return") is not None and fmt != "carmen":
+        raise TibkiError(f"--no-return is for CARMEN logs; '{dataset}' is read as {fmt}")
+    reader = open_dataset(dataset, fmt, **reader_options)
+    notes = []
+    base = named_preset(preset) if preset else None
+    if config_files:
+        layered = layer_configs(config_files, base)
+        notes += layered.messages()
+        base = layered.config
+    changes = {k: v for k, v in (overrides or {}).items() if v is not None}
+    config = (base or MapConfig()).replace(**changes, dim=reader.dim)
+    for name in exports:
+        check_export(name, config.dim)
+    indices = select_scans(len(reader), scans, stride, dataset)
+    config, placement = fit_to_data(config, dataset_origins(reader, indices))
+    if placement:
+        notes.append(placement)
+    outdir = Path(outdir) if outdir else Path("results") / f"{dataset.stem}-{datetime.now():%Y%m%d-%H%M%S}"
+    return RunPlan(dataset, fmt, reader, reader_options, config, indices, outdir, list(exports), on_error, notes)
+
+
+class FusionRun:
+    """A plan fused in this process: Taichi on `arch`, checkpoints every `checkpoint_every` scans, and
+    with `resume` a continuation of the checkpoint in OUTDIR (refused when it was made from another
+    dataset, selection or configuration)."""
+
+    def __init__(self, plan: RunPlan, arch: str = "cpu", threads: int = 0, checkpoint_every: int = 0,
+                 resume: bool = False, hooks: RunHooks = None):
+        self.plan, self.arch, self.threads = plan, arch, threads
+        self.checkpoint_every, self.resume = checkpoint_every, resume
+        self.hooks = hooks or RunHooks()
+
+    def run(self) -> dict:
+        """Fuse, write OUTDIR and return the summary; raises TibkiError when nothing could be fused."""
+        from .map import BKIMap
+        from .runtime import start_backend
+
+        plan, hooks = self.plan, self.hooks
+        pipeline.prepare_outdir(plan.outdir)
+        running, note = start_backend(self.arch, self.threads)
+        if note:
+            hooks.warn(note)
+        pipeline.warm_up(plan.config)
+        source = pipeline.RunSource(plan.dataset, plan.fmt, plan.reader, plan.indices)
+        resumed = pipeline.resume_checkpoint(plan.outdir, plan.config, source) if self.resume else None
+        if self.resume and resumed is None:
+            hooks.echo(f"no checkpoint in {plan.outdir}: starting from the first scan")
+        bki_map, done, report = resumed or (BKIMap(plan.config), 0, pipeline.FuseReport())
+
+        def checkpoint(position):
+            if self.checkpoint_every and (done + position) % self.checkpoint_every == 0:
+                pipeline.save_checkpoint(plan.outdir, bki_map, done + position, report, source)
+
+        try:
+            self._fuse(bki_map, plan.indices[done:], report, checkpoint, done)
+            finish(plan, report, hooks)
+            bki_map.save(plan.outdir / "map.npz")
+            summary = pipeline.write_run_outputs(plan.outdir, bki_map, plan.config, report, plan.exports,
+                                                 plan.outdir / "map.npz", plan.started, **run_fields(plan),
+                                                 arch=running, arch_requested=self.arch, threads=self.threads)
+            pipeline.clear_checkpoint(plan.outdir)
+        finally:
+            bki_map.destroy()
+        hooks.echo(f"{report.scans_fused} scans, {report.points_in} points → {summary['voxels']} voxels "
+                   f"{summary['voxels_by_state']} in {report.seconds_fuse:.2f} s of fusion; wrote {plan.outdir}/")
+        return summary
+
+    def _fuse(self, bki_map, indices, report, checkpoint, done) -> None:
+        plan, hooks = self.plan, self.hooks
+        if hooks.progress is None:
+            pipeline.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error, None, checkpoint, warn=hooks.warn)
+            return
+        with hooks.progress(len(plan.indices), done) as advance:
+            pipeline.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error,
+                                lambda index, stats: advance(index, stats, report), checkpoint, warn=hooks.warn)
+
+
+def finish(plan: RunPlan, report, hooks: RunHooks, what: str = "no map written") -> None:
+    """After the scans: the warning for points outside the extent, and the error when nothing was fused."""
+    dropped = dropped_warning(report.points_in, report.points_dropped["out_of_extent"], plan.config)
+    if dropped:
+        hooks.warn(dropped)
+    empty = pipeline.nothing_fused(report, len(plan.indices))
+    if empty is not None:
+        raise TibkiError(f"{empty}; {what}" if what else empty)
+
+
+def run_fields(plan: RunPlan) -> dict:
+    """The fields that lead a run's summary.json: dataset, format, scans, what the reader decided."""
+    return dict(dataset=str(plan.dataset), format=plan.fmt, scans=len(plan.indices), **plan.reader.summary())
