@@ -165,8 +165,9 @@ class PoolFullError(ValueError):
 
 
 @dataclass
-class SparseGrid:
-    """A scalar sparse field over a voxel extent: one slot of an arena.
+class Grid:
+    """A scalar field over a voxel extent: one slot of an arena. What the layouts share; each layout
+    is a subclass in kernels/storage.py with the rest of the storage protocol.
 
     key_lo is the voxel key of the grid's first voxel; kernels index the shared field
     with key − field_key_lo, which lands in this slot's range [index_lo, index_hi) on axis 0.
@@ -248,60 +249,6 @@ class SparseGrid:
     def address(self):
         """What kernels locate voxels with: the hashed grid's block table, or DIRECT (field index = grid index)."""
         return self.arena.table if self.arena.table is not None else DIRECT
-
-    @property
-    def numbered_blocks(self):
-        """Dense and hashed layouts: (blocks in use, the arena's grid of blocks as int32 per axis); the
-        first are numbered row-major over the second. None for the sparse layout."""
-        if self.arena.layout == "sparse":
-            return None
-        block_counts = np.array([n // self.leaf for n in self.arena.slot_shape], np.int32)
-        used = self.arena.table.used if self.arena.table is not None else int(np.prod(block_counts))
-        return used, block_counts
-
-    def reserve(self, blocks: np.ndarray, may_grow: bool = True, budget: GridBudget = None) -> None:
-        """Hashed layout: give these grid blocks (n, dim, unique) pool slots, growing the pool when full.
-
-        Growing builds a larger pool, copies the blocks and destroys the old one; kernels compiled
-        for the old pool's fields then no longer apply. Raises PoolFullError when the pool is full
-        and may_grow is False, and ValueError over budget.dense_bytes (default: the grid's own budget);
-        the grid is unchanged then.
-        """
-        budget = budget or self.budget
-        table = self.arena.table
-        new = table.missing(blocks)
-        if len(new) == 0:
-            return
-        needed = table.used + len(new)
-        check_pool_budget(needed, self.block_bytes, budget)
-        if needed > table.capacity and not may_grow:
-            raise PoolFullError(needed, table.capacity)
-        if needed > table.capacity:
-            old = self.arena
-            self.arena = _hashed_arena(self.dim, self.channels, old.dtype, needed, budget, 2 * old.table.capacity)
-            copy_blocks(old.field, self.arena.field, old.table.used, self.leaf, self.channels)
-            self.arena.free_slots.pop()
-            self.arena.table.assign(np.concatenate([old.table.blocks, new]))
-            old.destroy()
-            _arenas.remove(old)
-            return
-        table.assign(new)
-
-    def clear(self) -> None:
-        """Deactivate this grid's blocks, deepest pointer level first; values read as 0 afterwards.
-        A dense or hashed grid (its arena's only slot) is zeroed instead, and a hashed grid's table emptied."""
-        if self.arena.layout in ("dense", "hashed"):
-            # block by block: one launch over all voxels (field.fill) exceeds Vulkan dispatch limits
-            zero_blocks(self.arena.field, tuple(n // self.leaf for n in self.arena.slot_shape), self.leaf,
-                        self.arena.channels)
-            if self.arena.table is not None:
-                self.arena.table.reset()
-            return
-        with quiet_taichi_log():
-            # Taichi's deactivate casts its own block indices and logs a warning when compiling.
-            deactivate_levels(tuple(reversed(self.arena.levels)), tuple(reversed(self.arena.level_spans)),
-                              self.index_lo, self.index_hi)
-
 
 def grid_shape(dim: int, extent_voxels, leaf: int, layout: str = "sparse") -> tuple:
     """Voxels per axis, rounded up to whole top-level cells (whole leaf blocks when dense)."""
@@ -393,15 +340,16 @@ def _hashed_arena(dim: int, channels: int, dtype, blocks: int, budget: GridBudge
     return arena
 
 
-def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
+def acquire_grid(grid_type, dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
                  at_least=None, layout: str = "sparse", pool_blocks: int = 0,
-                 budget: GridBudget = DEFAULT_BUDGET) -> SparseGrid:
-    """An empty grid covering extent_voxels voxels from key_lo: a free slot of a fitting arena.
+                 budget: GridBudget = DEFAULT_BUDGET) -> Grid:
+    """An empty grid_type grid (storage.make_grid picks it) covering extent_voxels voxels from key_lo:
+    a free slot of a fitting arena.
 
     round_up builds arenas of power-of-two cubes, so that later, larger requests still fit;
     at_least (voxels per axis) is the smallest slot shape of a newly built arena. For backends
     without pointer SNodes, layout "dense" builds a dense window (one slot per arena) and
-    "hashed" a pool of at least pool_blocks blocks behind a hash table, unbounded (see SparseGrid.reserve).
+    "hashed" a pool of at least pool_blocks blocks behind a hash table, unbounded (see HashedPool.reserve).
     Raises RuntimeError instead of building more trees than budget.max_trees, and ValueError when a
     dense window would exceed budget.dense_bytes.
     """
@@ -440,11 +388,11 @@ def acquire_grid(dim: int, extent_voxels, key_lo, channels: int, dtype, round_up
         else:
             arena = Arena(dim, needed, channels, dtype, SLOTS_PER_ARENA if layout == "sparse" else 1, layout)
             _arenas.append(arena)
-    return SparseGrid(arena=arena, slot=arena.free_slots.pop(), key_lo=np.asarray(key_lo, dtype=np.int32),
-                      voxels=voxels, budget=budget)
+    return grid_type(arena=arena, slot=arena.free_slots.pop(), key_lo=np.asarray(key_lo, dtype=np.int32),
+                     voxels=voxels, budget=budget)
 
 
-def release_grid(grid: SparseGrid, cleared: bool = False) -> None:
+def release_grid(grid: Grid, cleared: bool = False) -> None:
     """Clear a grid (unless the caller just did) and give its slot back to the arena."""
     if not cleared:
         grid.clear()

@@ -70,19 +70,19 @@ def test_pool_grows_and_keeps_every_count(make_map, rng, monkeypatch):
     monkeypatch.setattr(grid_module, "INITIAL_POOL_BLOCKS", 8)
     m = make_map(MapConfig(layout="hashed", ell=0.2))
     # four batches of points in more blocks than the (possibly reused) pool holds
-    centres = points_in_more_blocks_than(m._grid.arena.table.capacity, extra_side=1)
+    centres = points_in_more_blocks_than(m.storage.arena.table.capacity, extra_side=1)
     jitter = (rng.random(centres.shape) * 0.4 - 0.2).astype(np.float32)
     batches = np.array_split(centres + jitter, 4)
     capacities = []
     for points in batches:
         m.insert_training(points, np.ones(len(points), np.int32))
-        capacities.append(m._grid.arena.table.capacity)
+        capacities.append(m.storage.arena.table.capacity)
     assert capacities[0] >= 8 and capacities[-1] > capacities[0]  # it grew, and kept what it held
     points = np.concatenate(batches)
     keys, counts = oracle_counts(points, np.ones(len(points), int), 0.1, 0.2, 1.0, 2)
     table = m.extract()
     assert_counts_close(keys, counts, table.keys, table.counts, rtol=1e-4, atol=1e-6)
-    assert m.stats()["layout"] == "hashed>dense" and m.stats()["active_blocks"] == m._grid.arena.table.used
+    assert m.stats()["layout"] == "hashed>dense" and m.stats()["active_blocks"] == m.storage.arena.table.used
 
 
 def test_balls_wider_than_a_block(make_map, rng):
@@ -147,10 +147,10 @@ def test_merge_save_load_and_reuse(make_map, rng, tmp_path):
         np.testing.assert_allclose(loaded.extract().sorted().counts, merged.counts, rtol=1e-6)
     finally:
         loaded.destroy()
-    arena = second._grid.arena
+    arena = second.storage.arena
     second.destroy()
     fresh = make_map(cfg)
-    assert fresh._grid.arena is arena  # the freed pool is reused ...
+    assert fresh.storage.arena is arena  # the freed pool is reused ...
     assert fresh.num_observed() == 0 and not fresh.query(parts[1][0][:50]).observed.any()  # ... empty
 
 
@@ -182,7 +182,7 @@ def test_a_view_pins_the_pool(make_map, rng, monkeypatch):
     monkeypatch.setattr(grid_module, "INITIAL_POOL_BLOCKS", 8)
     m = make_map(MapConfig(layout="hashed", ell=0.2))
     view = m.view()
-    points = points_in_more_blocks_than(m._grid.arena.table.capacity)  # than the (possibly reused) pool holds
+    points = points_in_more_blocks_than(m.storage.arena.table.capacity)  # than the (possibly reused) pool holds
     labels = np.ones(len(points), np.int32)
     with pytest.raises(ExtentError, match="pool_blocks"):  # growing would move the fields under its kernels
         m.insert_training(points, labels)
@@ -190,7 +190,7 @@ def test_a_view_pins_the_pool(make_map, rng, monkeypatch):
     del view
     gc.collect()
     m.insert_training(points, labels)  # no view left: the pool grows
-    sized = make_map(MapConfig(layout="hashed", ell=0.2, pool_blocks=m._grid.arena.table.used))
+    sized = make_map(MapConfig(layout="hashed", ell=0.2, pool_blocks=m.storage.arena.table.used))
     kept = sized.view()
     sized.insert_training(points, labels)  # big enough from the start: the view stays valid
     assert kept.alive and sized.num_observed() == m.num_observed()

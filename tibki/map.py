@@ -14,8 +14,9 @@ from .errors import ExtentError, ScanError
 from .kernels import continuous as continuous_kernels
 from .kernels import extract as extract_kernels
 from .kernels import scatter as scatter_kernels
-from .kernels.grid import PoolFullError, acquire_grid, release_grid
+from .kernels.grid import PoolFullError, release_grid
 from .kernels.hashed import blocks_touched, unique_blocks
+from .kernels.storage import make_grid
 from .runtime import budget_hint, grid_budget, pointer_snodes_supported, require_taichi
 from .scan_input import apply_pose, as_labels, as_origin, as_points
 from .training import ScanStats, TrainingBuilder, TrainingSet
@@ -70,8 +71,8 @@ class BKIMap:
         default_voxels = np.ceil(np.array(DEFAULT_EXTENT_AT_0_1[self.dim]) / 0.1).astype(np.int64)
         self.layout = cfg.layout if cfg.layout != "auto" else ("sparse" if pointer_snodes_supported() else "hashed")
         try:
-            self._grid = acquire_grid(self.dim, n_vox, key_lo, self.num_class, ti.f32, at_least=default_voxels,
-                                      layout=self.layout, pool_blocks=cfg.pool_blocks, budget=grid_budget())
+            self._grid = make_grid(self.layout, self.dim, n_vox, key_lo, self.num_class, ti.f32, at_least=default_voxels,
+                                   pool_blocks=cfg.pool_blocks, budget=grid_budget())
         except ValueError as exc:
             raise ExtentError(budget_hint(exc)) from None
         except RuntimeError as exc:
@@ -85,7 +86,7 @@ class BKIMap:
         self._inner_lo, self._inner_hi = local_lo + margin, local_hi - margin  # local metres
         self._priors = np.asarray(cfg.class_priors, np.float32)
         self._state_rule = np.asarray(cfg.state_rule_vector(), np.float32)
-        self._builder = TrainingBuilder(cfg, host_downsampling=self.layout != "sparse")
+        self._builder = TrainingBuilder(cfg, host_downsampling=self._grid.downsamples_on_host)
         self._training = []  # kept (points, labels) when config.keep_training
         self._bins = None
         self._views = weakref.WeakSet()  # a hashed pool must not move under their kernels
@@ -116,9 +117,16 @@ class BKIMap:
 
         The hashed layout has no such field (its blocks sit in a pool): read it through view()."""
         self._require_alive()
-        if self.layout == "hashed":
-            raise ValueError("a hashed-layout map has no field indexed by voxel key; use map.view() in kernels")
+        if not self._grid.indexed_by_key:
+            raise ValueError(f"a {self.layout}-layout map has no field indexed by voxel key; use map.view() in kernels")
         return self._grid.field
+
+    @property
+    def storage(self):
+        """The map's storage (kernels.storage: PointerGrid, DenseWindow or HashedPool): its field, the
+        address kernels locate voxels with, and its index bounds, for kernels that read the map."""
+        self._require_alive()
+        return self._grid
 
     @property
     def key_lo(self) -> np.ndarray:
@@ -142,6 +150,11 @@ class BKIMap:
         view = MapView(self)
         self._views.add(view)
         return view
+
+    @property
+    def alive(self) -> bool:
+        """Whether the map still holds its fields (False after destroy())."""
+        return self._grid is not None
 
     def _require_alive(self):
         if self._grid is None:
@@ -264,59 +277,29 @@ class BKIMap:
         self.training_inserted += len(points)
 
     def _reserve(self, blocks_of) -> None:
-        """Hashed layout: storage for the blocks blocks_of(key_lo, leaf) names, before a kernel writes them."""
-        if self.layout == "hashed":
-            try:
-                self._grid.reserve(blocks_of(self._key_lo.astype(np.int64), self._grid.leaf),
-                                   may_grow=not any(v.alive for v in self._views), budget=grid_budget())
-            except PoolFullError as exc:
-                raise ExtentError(f"{exc}, and a view() of this map exists: growing the pool would move the "
-                                  f"map's fields under kernels compiled against the view. Create the map with "
-                                  f"MapConfig(pool_blocks=…) of at least {exc.needed}, or drop its views "
-                                  f"first") from None
-            except ValueError as exc:
-                raise ExtentError(f"{exc}: raise TIBKI_DENSE_BYTES or map less at once") from None
+        """Storage for the blocks blocks_of(key_lo, leaf) names, before a kernel writes them (the hashed
+        layout gives them pool slots; the others need none)."""
+        try:
+            self._grid.reserve(lambda leaf: blocks_of(self._key_lo.astype(np.int64), leaf),
+                               may_grow=not any(v.alive for v in self._views), budget=grid_budget())
+        except PoolFullError as exc:
+            raise ExtentError(f"{exc}, and a view() of this map exists: growing the pool would move the "
+                              f"map's fields under kernels compiled against the view. Create the map with "
+                              f"MapConfig(pool_blocks=…) of at least {exc.needed}, or drop its views "
+                              f"first") from None
+        except ValueError as exc:
+            raise ExtentError(f"{exc}: raise TIBKI_DENSE_BYTES or map less at once") from None
 
     # --- output --------------------------------------------------------------------
     def num_observed(self) -> int:
         """Number of voxels that received kernel mass."""
         self._require_alive()
-        if self._grid.numbered_blocks is not None:
-            return int(self._observed_per_block().sum())
-        return int(extract_kernels.count_observed(self._grid.field, self._grid.blocks, self._grid.leaf,
-                                                   self._grid.index_lo, self._grid.index_hi))
-
-    def _observed_per_block(self) -> np.ndarray:
-        """Dense and hashed layouts: observed voxels of each numbered block."""
-        blocks, block_counts = self._grid.numbered_blocks
-        observed = np.zeros(max(blocks, 1), np.int32)
-        if blocks:
-            extract_kernels.count_numbered_blocks(self._grid.field, blocks, block_counts, self._grid.leaf, observed)
-        return observed[:blocks]
+        return self._grid.observed_count()
 
     def extract(self) -> VoxelTable:
         """Every observed voxel: keys, centres, counts, α, probability, variance, state, class."""
         self._require_alive()
-        grid = self._grid
-        per_block = self._observed_per_block() if grid.numbered_blocks is not None else None
-        count = int(per_block.sum()) if per_block is not None else self.num_observed()
-        keys = np.empty((count, self.dim), np.int32)
-        counts = np.empty((count, self.num_class), np.float32)
-        table_f, table_i = np.empty((count, 4), np.float32), np.empty((count, 3), np.int32)
-        posterior_args = (self._priors, self._state_rule)
-        if count and per_block is not None:
-            # row offsets per block: no atomics (OpenGL has no 64-bit ones); a pool holds < 2^31 voxels
-            offsets = np.zeros(len(per_block), np.int64)
-            np.cumsum(per_block[:-1], out=offsets[1:])
-            blocks, block_counts = grid.numbered_blocks
-            extract_kernels.compact_numbered_blocks(grid.field, grid.address, blocks, block_counts, grid.leaf,
-                                                    offsets.astype(np.int32), self._field_key_lo,
-                                                    *posterior_args, keys, counts, table_f, table_i)
-        elif count:
-            cursor = np.zeros(1, np.int64)
-            extract_kernels.compact_observed(grid.field, grid.address, grid.blocks, grid.leaf, grid.index_lo,
-                                             grid.index_hi, self._field_key_lo, *posterior_args, cursor,
-                                             keys, counts, table_f, table_i)
+        keys, counts, table_f, table_i = self._grid.compact(self._field_key_lo, self._priors, self._state_rule)
         keys += self._origin_key.astype(np.int32)  # world keys (they fit int32: checked in __init__)
         return VoxelTable(keys=keys, counts=counts, posterior=Posterior.from_tables(table_f, table_i),
                           resolution=self.resolution, priors=self._priors)
@@ -429,15 +412,10 @@ class BKIMap:
     def stats(self) -> dict:
         """Layout and size: observed voxels, active blocks and the bytes they hold."""
         self._require_alive()
-        if self._grid.numbered_blocks is not None:
-            blocks = self._grid.numbered_blocks[0]
-        else:
-            blocks = int(extract_kernels.count_blocks(self._grid.blocks, self._grid.leaf, self._grid.index_lo,
-                                                      self._grid.index_hi))
+        blocks = self._grid.active_blocks()
         observed = self.num_observed()
         block_bytes = self._grid.block_bytes
-        top = "pointer" + ">pointer" * (len(self._grid.levels) - 1) if self.layout == "sparse" else self.layout
-        return {"layout": top + ">dense", "leaf_block": self._grid.leaf, "dim": self.dim,
+        return {"layout": self._grid.describe(), "leaf_block": self._grid.leaf, "dim": self.dim,
                 "num_class": self.num_class, "observed_voxels": observed, "active_blocks": blocks,
                 "block_bytes": blocks * block_bytes,
                 "bytes_per_observed_voxel": blocks * block_bytes / observed if observed else 0.0,

@@ -13,7 +13,8 @@ import numpy as np
 import taichi as ti
 
 from .kernels import downsample as ds_kernels
-from .kernels.grid import SparseGrid, acquire_grid, release_grid
+from .kernels.grid import Grid, release_grid
+from .kernels.storage import make_grid
 from .runtime import budget_hint, grid_budget
 
 
@@ -79,7 +80,7 @@ class TrainingBuilder:
         self.host_downsampling = host_downsampling
         self.dim = config.dim
         self.ds = float(config.ds_resolution)
-        self._grid: SparseGrid = None
+        self._grid: Grid = None
         self._dirty = False  # the scratch grid holds marks that no clear() has removed yet
         self._inv_ds = np.float32(1.0) / np.float32(self.ds) if self.ds > 0 else np.float32(1.0)
         self._key_lo = np.zeros(self.dim, np.int32)
@@ -95,17 +96,17 @@ class TrainingBuilder:
             self._key_lo = (cell_lo - 1).astype(np.int32)
             self._extent = (cell_hi - cell_lo + 3).astype(np.int64)
 
-    def _scratch(self) -> SparseGrid:
+    def _scratch(self) -> Grid:
         # Taken from the pool for one build() only, so every map of this geometry shares one tree.
         if self._grid is None:
             try:
                 if self.host_downsampling:  # the COUNT and WRITE passes never touch slots: a tiny dense stand-in
-                    self._grid = acquire_grid(self.dim, (1,) * self.dim, np.zeros(self.dim, np.int32), 0, ti.i32,
-                                              layout="dense", budget=grid_budget())
+                    self._grid = make_grid("dense", self.dim, (1,) * self.dim, np.zeros(self.dim, np.int32), 0, ti.i32,
+                                           budget=grid_budget())
                 else:
                     # (with ds ≤ 0 the COUNT and WRITE passes never touch slots: any grid of this rank will do)
-                    self._grid = acquire_grid(self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True,
-                                              budget=grid_budget())
+                    self._grid = make_grid("sparse", self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True,
+                                           budget=grid_budget())
             except RuntimeError as exc:
                 raise RuntimeError(budget_hint(exc)) from None
         return self._grid

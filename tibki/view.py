@@ -31,7 +31,7 @@ class MapView:
     """Read-only @ti.func access to one BKIMap: posterior, state and class at a point, ray casts."""
 
     def __init__(self, bki_map):
-        grid = bki_map._grid
+        grid = bki_map.storage
         cfg = bki_map.config
         self.counts = grid.field
         self.address = grid.address
@@ -48,7 +48,7 @@ class MapView:
     @property
     def alive(self) -> bool:
         """Whether the map behind the view still exists (a view of a destroyed map reads garbage)."""
-        return self._map._grid is not None and self._map._grid.field is self.counts
+        return self._map.alive and self._map.storage.field is self.counts
 
     @ti.func
     def posterior(self, p):

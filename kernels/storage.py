@@ -1,0 +1,186 @@
+"""The storage layouts of a map's counts, as three types behind one protocol, chosen by make_grid.
+
+- PointerGrid ("sparse"): pointer SNodes over leaf blocks (CPU, CUDA); only touched blocks exist.
+- DenseWindow ("dense"): dense leaf blocks over a bounded window (any backend).
+- HashedPool ("hashed"): leaf blocks in a pool behind a host-built hash table (backends without
+  pointer SNodes: Vulkan, Metal, OpenGL); unbounded like the pointer grid.
+
+The protocol (what a map and the training builder use, so that they branch on no layout):
+reserve(blocks_of, may_grow, budget) storage for the blocks a scatter will touch; observed_count();
+active_blocks(); compact(field_key_lo, priors, rule) the observed voxels' keys, counts and posterior
+tables; clear(); address (how kernels locate voxels, kernels/address.py); describe() the layout
+for stats; indexed_by_key (whether `field` is indexed by voxel key); downsamples_on_host (whether
+scans are down-sampled in numpy: the scratch-grid passes need pointer SNodes).
+"""
+import numpy as np
+
+from . import extract
+from .grid import (DEFAULT_BUDGET, Grid, GridBudget, PoolFullError, _arenas, _hashed_arena, acquire_grid,
+                   check_pool_budget, copy_blocks, deactivate_levels, quiet_taichi_log, zero_blocks)
+
+
+class PointerGrid(Grid):
+    """Pointer SNodes over dense leaf blocks: blocks exist where mass went."""
+
+    layout = "sparse"
+    indexed_by_key = True
+    downsamples_on_host = False
+
+    def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None) -> None:
+        """Nothing to do: a pointer grid activates blocks as kernels write them."""
+
+    def observed_count(self) -> int:
+        """Voxels with positive mass."""
+        return int(extract.count_observed(self.field, self.blocks, self.leaf, self.index_lo, self.index_hi))
+
+    def active_blocks(self) -> int:
+        """Leaf blocks allocated."""
+        return int(extract.count_blocks(self.blocks, self.leaf, self.index_lo, self.index_hi))
+
+    def compact(self, field_key_lo, priors, rule) -> tuple:
+        """(keys (M, dim) int32 as kernels index them, counts (M, K), float and int posterior tables) of
+        the observed voxels; row order varies between runs (one atomic per block)."""
+        count = self.observed_count()
+        keys, counts, table_f, table_i = _tables(count, self.dim, self.channels)
+        if count:
+            cursor = np.zeros(1, np.int64)
+            extract.compact_observed(self.field, self.address, self.blocks, self.leaf, self.index_lo, self.index_hi,
+                                     field_key_lo, priors, rule, cursor, keys, counts, table_f, table_i)
+        return keys, counts, table_f, table_i
+
+    def clear(self) -> None:
+        """Deactivate this grid's blocks, deepest pointer level first; values read as 0 afterwards."""
+        with quiet_taichi_log():
+            # Taichi's deactivate casts its own block indices and logs a warning when compiling.
+            deactivate_levels(tuple(reversed(self.arena.levels)), tuple(reversed(self.arena.level_spans)),
+                              self.index_lo, self.index_hi)
+
+    def describe(self) -> str:
+        """The SNode layout, top first."""
+        return "pointer" + ">pointer" * (len(self.levels) - 1) + ">dense"
+
+
+class _NumberedBlocks(Grid):
+    """Dense leaf blocks numbered row-major over the arena's grid of blocks: extraction takes per-block
+    row offsets from the host and needs no atomic (OpenGL has no 64-bit ones)."""
+
+    downsamples_on_host = True
+
+    def blocks_in_use(self) -> int:
+        """How many of the numbered blocks hold storage."""
+        return int(np.prod(self.block_counts()))
+
+    def block_counts(self) -> np.ndarray:
+        """The arena's grid of blocks, int32 per axis."""
+        return np.array([n // self.leaf for n in self.arena.slot_shape], np.int32)
+
+    def observed_per_block(self) -> np.ndarray:
+        """Observed voxels of each numbered block."""
+        blocks = self.blocks_in_use()
+        observed = np.zeros(max(blocks, 1), np.int32)
+        if blocks:
+            extract.count_numbered_blocks(self.field, blocks, self.block_counts(), self.leaf, observed)
+        return observed[:blocks]
+
+    def observed_count(self) -> int:
+        """Voxels with positive mass."""
+        return int(self.observed_per_block().sum())
+
+    def active_blocks(self) -> int:
+        """Leaf blocks holding storage."""
+        return self.blocks_in_use()
+
+    def compact(self, field_key_lo, priors, rule) -> tuple:
+        """(keys, counts, float and int posterior tables) of the observed voxels, in block order."""
+        per_block = self.observed_per_block()
+        count = int(per_block.sum())
+        keys, counts, table_f, table_i = _tables(count, self.dim, self.channels)
+        if count:
+            offsets = np.zeros(len(per_block), np.int64)  # a pool holds < 2^31 voxels: int32 offsets
+            np.cumsum(per_block[:-1], out=offsets[1:])
+            extract.compact_numbered_blocks(self.field, self.address, self.blocks_in_use(), self.block_counts(),
+                                            self.leaf, offsets.astype(np.int32), field_key_lo, priors, rule,
+                                            keys, counts, table_f, table_i)
+        return keys, counts, table_f, table_i
+
+    def clear(self) -> None:
+        """Zero every block (the arena's only slot); block by block, since one launch over all voxels
+        (field.fill) exceeds Vulkan's dispatch limits."""
+        zero_blocks(self.arena.field, tuple(n // self.leaf for n in self.arena.slot_shape), self.leaf,
+                    self.arena.channels)
+
+    def describe(self) -> str:
+        """The layout and its leaf blocks."""
+        return f"{self.layout}>dense"
+
+
+class DenseWindow(_NumberedBlocks):
+    """A dense window over a bounded extent."""
+
+    layout = "dense"
+    indexed_by_key = True
+
+    def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None) -> None:
+        """Nothing to do: every block of the window exists."""
+
+
+class HashedPool(_NumberedBlocks):
+    """Leaf blocks in a pool, found through a hash table the host builds before each scatter."""
+
+    layout = "hashed"
+    indexed_by_key = False  # its field is the pool: read it through the address (a map's view)
+
+    def blocks_in_use(self) -> int:
+        """Blocks with pool slots."""
+        return self.arena.table.used
+
+    def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None) -> None:
+        """Give the blocks blocks_of(leaf) names ((n, dim) grid blocks, unique) pool slots, growing the
+        pool when full.
+
+        Growing builds a larger pool, copies the blocks and destroys the old one; kernels compiled
+        for the old pool's fields then no longer apply. Raises PoolFullError when the pool is full
+        and may_grow is False, and ValueError over budget.dense_bytes (default: the grid's own budget);
+        the grid is unchanged then.
+        """
+        budget = budget or self.budget
+        table = self.arena.table
+        new = table.missing(blocks_of(self.leaf))
+        if len(new) == 0:
+            return
+        needed = table.used + len(new)
+        check_pool_budget(needed, self.block_bytes, budget)
+        if needed > table.capacity and not may_grow:
+            raise PoolFullError(needed, table.capacity)
+        if needed > table.capacity:
+            old = self.arena
+            self.arena = _hashed_arena(self.dim, self.channels, old.dtype, needed, budget, 2 * old.table.capacity)
+            copy_blocks(old.field, self.arena.field, old.table.used, self.leaf, self.channels)
+            self.arena.free_slots.pop()
+            self.arena.table.assign(np.concatenate([old.table.blocks, new]))
+            old.destroy()
+            _arenas.remove(old)
+            return
+        table.assign(new)
+
+    def clear(self) -> None:
+        """Zero the pool and empty the table."""
+        super().clear()
+        self.arena.table.reset()
+
+
+GRID_TYPES = {grid_type.layout: grid_type for grid_type in (PointerGrid, DenseWindow, HashedPool)}
+
+
+def make_grid(layout: str, dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
+              at_least=None, pool_blocks: int = 0, budget: GridBudget = DEFAULT_BUDGET) -> Grid:
+    """An empty grid of the layout ("sparse", "dense" or "hashed"); see grid.acquire_grid for the rest."""
+    if layout not in GRID_TYPES:
+        raise ValueError(f"unknown storage layout {layout!r}; choose one of {sorted(GRID_TYPES)}")
+    return acquire_grid(GRID_TYPES[layout], dim, extent_voxels, key_lo, channels, dtype, round_up=round_up,
+                        at_least=at_least, layout=layout, pool_blocks=pool_blocks, budget=budget)
+
+
+def _tables(count: int, dim: int, channels: int) -> tuple:
+    return (np.empty((count, dim), np.int32), np.empty((count, channels), np.float32),
+            np.empty((count, 4), np.float32), np.empty((count, 3), np.int32))
