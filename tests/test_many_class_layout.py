@@ -31,9 +31,13 @@ def test_k20_counts_match_the_oracle(make_map, rng, layout):
 def test_k20_map_of_a_lidar_scan_is_within_4k_plus_16_bytes_per_voxel(make_map):
     """The memory target on bench_suite's semantic K = 20 figure: one simulated 64 × 2048 LiDAR scan of
     the room, 0.3 m, ℓ 0.3, σ0 10 (a count of blocks and voxels, not a time; 125.7 with 4³ leaf blocks)."""
+    from tibki.runtime import pointer_snodes_supported
+
+    if not pointer_snodes_supported():  # a hashed pool also holds the blocks that ℓ-balls only might reach
+        pytest.skip("the memory target is the pointer layout's; this backend has no pointer SNodes")
     origin = np.array([0.0, 0.0, 1.5])
     points, _ = synthetic_scan(origin=origin)
-    m = make_map(MapConfig(num_class=K, resolution=0.3, ell=0.3, sf2=10.0, max_range=30.0))
+    m = make_map(MapConfig(num_class=K, resolution=0.3, ell=0.3, sf2=10.0, max_range=30.0, layout="sparse"))
     m.insert_scan(points, origin=origin, labels=np.arange(len(points)) % (K - 1) + 1)
     stats = m.stats()
     assert stats["observed_voxels"] > 50_000 and stats["leaf_block"] == 2
