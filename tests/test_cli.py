@@ -50,7 +50,7 @@ def test_fuse_writes_map_config_summary_and_exports(pcd_folder, tmp_path):
 
 
 def test_scans_range_and_stride(pcd_folder, tmp_path):
-    from tibki.mapfile import temp_path
+    from tibki.fileio import temp_path
 
     # what a run killed during its exports leaves: temporaries and the summary of the run before
     stale = [tmp_path / ".map.npz.k2j4h8x1.tibki-tmp", temp_path(tmp_path / "map.ply", ".ply")]

@@ -6,7 +6,7 @@ import pytest
 
 import tibki
 from tibki import MapConfig, MapFileError
-from tibki import mapfile
+from tibki import fileio, mapfile
 
 
 @pytest.fixture
@@ -37,11 +37,13 @@ def test_failed_save_leaves_the_old_file_intact(fused_map, tmp_path, monkeypatch
     fused_map.save(path)
     original = path.read_bytes()
 
-    def broken_savez(handle, **arrays):
-        handle.write(b"partial")
-        raise OSError("disk full")
+    def broken_write(archive, name, *args):
+        if name == "counts":  # part of the file is written when the disk fills
+            raise OSError("disk full")
+        write_member(archive, name, *args)
 
-    monkeypatch.setattr(mapfile.np, "savez_compressed", broken_savez)
+    write_member = mapfile._write_member
+    monkeypatch.setattr(mapfile, "_write_member", broken_write)
     with pytest.raises(OSError, match="disk full"):
         fused_map.save(path)
     assert path.read_bytes() == original
@@ -108,26 +110,26 @@ def test_an_interrupted_write_removes_its_temporary_file(tmp_path, interrupt):
         raise interrupt()
 
     with pytest.raises(interrupt):
-        mapfile.atomic_write(tmp_path / "map.npz", write)
+        fileio.atomic_write(tmp_path / "map.npz", write)
     assert os.listdir(tmp_path) == []
 
 
 def test_stale_temporaries_are_recognised_and_removed(tmp_path):
     seen = []
-    mapfile.atomic_write(tmp_path / "map.npz", lambda handle: seen.extend(os.listdir(tmp_path)))
-    assert len(seen) == 1 and seen[0].startswith(".map.npz.") and mapfile.TEMP_MARK in seen[0]
+    fileio.atomic_write(tmp_path / "map.npz", lambda handle: seen.extend(os.listdir(tmp_path)))
+    assert len(seen) == 1 and seen[0].startswith(".map.npz.") and fileio.TEMP_MARK in seen[0]
     (tmp_path / "tiles").mkdir()
-    stale = [tmp_path / seen[0], mapfile.temp_path(tmp_path / "map.ply", ".ply"),
-             mapfile.temp_path(tmp_path / "tiles" / "t.npz")]
+    stale = [tmp_path / seen[0], fileio.temp_path(tmp_path / "map.ply", ".ply"),
+             fileio.temp_path(tmp_path / "tiles" / "t.npz")]
     for path in stale:
         path.write_bytes(b"left by kill -9")
     (tmp_path / "keep.tmp").write_text("not ours")
-    assert sorted(mapfile.remove_stale_temps(tmp_path)) == sorted(stale)
+    assert sorted(fileio.remove_stale_temps(tmp_path)) == sorted(stale)
     assert sorted(os.listdir(tmp_path)) == ["keep.tmp", "map.npz", "tiles"]
 
 
 def test_a_write_into_a_missing_folder_names_the_target(tmp_path):
     target = tmp_path / "no" / "such" / "map.npz"
     with pytest.raises(FileNotFoundError) as caught:
-        mapfile.atomic_write(target, lambda handle: handle.write(b"x"))
+        fileio.atomic_write(target, lambda handle: handle.write(b"x"))
     assert caught.value.filename == str(target)

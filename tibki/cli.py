@@ -405,7 +405,7 @@ def query(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tile
     if output is None:
         typer.echo(text.rstrip())
     else:
-        from tibki.mapfile import atomic_write
+        from tibki.fileio import atomic_write
 
         atomic_write(output, lambda handle: handle.write(text.encode()))
         typer.echo(f"wrote {output}")
@@ -445,7 +445,7 @@ def eval_command(maps: list[Path] = typer.Argument(..., help="tibki map .npz fil
         _fail(one_line(exc))
     typer.echo(format_results(results))
     if output is not None:
-        from tibki.pipeline import write_json
+        from tibki.fileio import write_json
 
         write_json(output, results)
         typer.echo(f"wrote {output}")

@@ -60,9 +60,8 @@ def fuse_with_dask(dataset, fmt, options, indices, cfg, outdir: Path, exports, w
         fail(empty if tile_size else f"{empty}; no map written")
     start_taichi("cpu", threads)
     if not tile_size:
-        result_map = tibki.BKIMap(cfg)
-        result_map.add_counts(counts.keys, counts.counts)
-        result_map.scans_inserted, result_map.training_inserted = counts.scans, counts.training_points
+        result_map = tibki.BKIMap.from_counts(cfg, counts.keys, counts.counts, counts.scans,
+                                              training_inserted=counts.training_points)
         result_map.save(outdir / "map.npz")
     dask_options = {"workers": workers, "scheduler": scheduler, "chunk_size": chunk_size, "tile_size": tile_size}
     summary = pipeline.write_run_outputs(outdir, result_map, cfg, report, exports,

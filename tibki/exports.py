@@ -6,7 +6,7 @@ import numpy as np
 
 from .errors import ExportError
 from .kernels.posterior import OCCUPIED, STATE_NAMES, UNKNOWN
-from .mapfile import atomic_write, temp_path
+from .fileio import atomic_write, temp_path
 from .ply import write_ply_points
 
 FORMATS = ("csv", "ply", "bt", "ot", "png")

@@ -423,16 +423,72 @@ class BKIMap:
             scatter_kernels.add_voxel_counts(self._grid.field, self._grid.address, keys, counts, self._field_key_lo)
 
     # --- files ----------------------------------------------------------------------
-    def save(self, path) -> None:
-        """Write the map to a versioned .npz file, atomically."""
-        from .mapfile import save_map
-        save_map(self, path)
+    def extract_counts(self):
+        """(keys (M, dim) int32 world voxel keys, counts (M, K) float32) of every observed voxel, in
+        extraction order: what a map file stores, without extract()'s posterior tables."""
+        from .kernels import extract_counts as counts_kernels
+
+        self._require_alive()
+        grid = self._grid
+        per_block = self._observed_per_block() if grid.numbered_blocks is not None else None
+        count = int(per_block.sum()) if per_block is not None else self.num_observed()
+        keys = np.empty((count, self.dim), np.int32)
+        counts = np.empty((count, self.num_class), np.float32)
+        if count and per_block is not None:
+            offsets = np.zeros(len(per_block), np.int64)
+            np.cumsum(per_block[:-1], out=offsets[1:])
+            blocks, block_counts = grid.numbered_blocks
+            counts_kernels.compact_numbered_counts(grid.field, grid.address, blocks, block_counts, grid.leaf,
+                                                   offsets.astype(np.int32), self._field_key_lo, keys, counts)
+        elif count:
+            counts_kernels.compact_observed_counts(grid.field, grid.address, grid.blocks, grid.leaf, grid.index_lo,
+                                                   grid.index_hi, self._field_key_lo, np.zeros(1, np.int64),
+                                                   keys, counts)
+        keys += self._origin_key.astype(np.int32)  # world keys (they fit int32: checked in __init__)
+        return keys, counts
+
+    def save(self, path, progress=None) -> None:
+        """Write the map to a versioned .npz file, atomically; progress(done, total, stage) as it goes."""
+        from .mapfile import save_counts
+
+        keys, counts = self.extract_counts()
+        save_counts(path, self.config, keys, counts, self.scans_inserted, *self.training_points(), progress=progress)
 
     @classmethod
-    def load(cls, path) -> "BKIMap":
-        """Read a map written by save()."""
-        from .mapfile import load_map
-        return load_map(path)
+    def load(cls, path, progress=None) -> "BKIMap":
+        """Read a map written by save() (Taichi must be initialised); progress(done, total, stage) as it goes."""
+        from .mapfile import read_map_file
+
+        arrays = read_map_file(path, progress)
+        training = arrays.get("training_points"), arrays.get("training_labels")
+        return cls.from_counts(arrays["config"], arrays["keys"], arrays["counts"],
+                               int(arrays.get("scans_inserted", 0)), None if training[0] is None else training,
+                               progress=progress)
+
+    @classmethod
+    def from_counts(cls, config: MapConfig, keys, counts, scans_inserted: int = 0, training=None,
+                    training_inserted: int = 0, progress=None) -> "BKIMap":
+        """A new map holding raw pseudocounts (M, K) at world voxel keys (M, dim): a loaded file, a merge.
+
+        training: the kept (points (N, dim) in world coordinates, labels (N,)), used when
+        config.keep_training. Rows go in a chunk at a time, so the checks' temporaries stay small;
+        progress(rows_done, rows_total, "inserting") after each chunk."""
+        bki_map = cls(config)
+        try:
+            keys, counts = np.asarray(keys), np.asarray(counts)
+            step = 1 << 22
+            for start in range(0, len(keys), step):
+                bki_map.add_counts(keys[start:start + step], counts[start:start + step])
+                if progress is not None:
+                    progress(min(start + step, len(keys)), len(keys), "inserting")
+        except BaseException:
+            bki_map.destroy()
+            raise
+        bki_map.scans_inserted, bki_map.training_inserted = int(scans_inserted), int(training_inserted)
+        if training is not None and bki_map.config.keep_training and len(training[0]):
+            points = (np.asarray(training[0], np.float64) - bki_map.origin_m).astype(np.float32)  # local frame
+            bki_map._training = [(points, np.asarray(training[1], np.int32))]
+        return bki_map
 
     def stats(self) -> dict:
         """Layout and size: observed voxels, active blocks and the bytes they hold."""

@@ -1,6 +1,10 @@
-"""Map files: a versioned .npz of sparse pseudocounts (keys + counts), no pickle, atomic writes."""
-import os
-import tempfile
+"""Map files: a versioned .npz of sparse pseudocounts (keys + counts), no pickle, atomic writes.
+
+File I/O only: this module writes and reads arrays; building a map from them is BKIMap.from_counts.
+Maps are written as stored (uncompressed) zip members, streamed in row chunks: a save runs at disk
+speed with no copy of the table beyond its sort order (deflate, as np.savez_compressed used, ran at
+~2-5 MB/s of map). Files written compressed by earlier versions read the same way (np.load).
+"""
 import zipfile
 from pathlib import Path
 
@@ -8,89 +12,94 @@ import numpy as np
 
 from .config import MapConfig
 from .errors import ConfigError, MapFileError
+from .fileio import atomic_write
 from .keys import fits, pack_keys
 
 FORMAT_NAME = "tibki-map"
 FORMAT_VERSION = 1
 _REQUIRED = ("format", "version", "config", "keys", "counts")
-TEMP_MARK = ".tibki-tmp"  # in the name of every temporary file tibki writes beside its target
+CHUNK_BYTES = 16 << 20  # rows are gathered and written this many bytes at a time
 
 
-def temp_path(path, suffix: str = "") -> Path:
-    """The fixed temporary name beside `path` for writers that take a file name: .NAME.tibki-tmpSUFFIX."""
-    path = Path(path)
-    return path.with_name(f".{path.name}{TEMP_MARK}{suffix}")
+def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_points=None, training_labels=None,
+                progress=None) -> None:
+    """Write a map file from its parts: config, voxel keys (M, dim), raw counts (M, K), atomically.
 
-
-def atomic_write(path, write) -> None:
-    """Call write(file_object) on a temporary file beside `path`, then rename it over `path`.
-
-    If writing fails (an exception, Ctrl-C or SIGTERM through the CLI), the temporary file
-    (.NAME.XXXXXXXX.tibki-tmp) is removed and an existing `path` is untouched. An OSError names
-    `path`, not the temporary file. A kill -9 can leave the temporary behind: remove_stale_temps.
-    """
-    path = Path(path)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_MARK, dir=path.parent or ".")
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from None
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a saved file gets the usual permissions
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        try:
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise OSError(exc.errno, exc.strerror, str(path)) from None
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def remove_stale_temps(folder) -> list:
-    """Remove the temporary files (…tibki-tmp…) that a killed run left in folder and its direct
-    subfolders (a tiled map's tiles/); returns their paths. Call it only where no other run is writing."""
-    folder = Path(folder)
-    pattern = f".*{TEMP_MARK}*"
-    stale = [p for p in [*folder.glob(pattern), *folder.glob(f"*/{pattern}")] if p.is_file()]
-    for path in stale:
-        path.unlink()
-    return stale
-
-
-def save_map(bki_map, path) -> None:
-    """Write keys, raw counts, config and kept training points of a map to `path` (.npz)."""
-    table = bki_map.extract().sorted()
-    save_counts(path, bki_map.config, table.keys, table.counts, bki_map.scans_inserted, *bki_map.training_points())
-
-
-def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_points=None, training_labels=None) -> None:
-    """Write a map file from its parts: config, voxel keys (M, dim), raw counts (M, K), atomically."""
+    Rows are written in lexicographic key order (what read_map_file's duplicate check expects),
+    streamed: memory beyond keys and counts is their sort order and one chunk. progress, when
+    given, is called as progress(bytes_written, bytes_total, "writing") after each chunk."""
     dim = config.dim
-    arrays = dict(format=np.array(FORMAT_NAME), version=np.array(FORMAT_VERSION),
-                  config=np.array(config.to_yaml()), keys=np.asarray(keys, np.int32),
-                  counts=np.asarray(counts, np.float32), scans_inserted=np.array(scans_inserted),
-                  training_points=np.zeros((0, dim), np.float32) if training_points is None else training_points,
-                  training_labels=np.zeros(0, np.int32) if training_labels is None else training_labels)
-    atomic_write(path, lambda handle: np.savez_compressed(handle, **arrays))
+    keys, counts = np.asarray(keys, np.int32), np.asarray(counts, np.float32)
+    points = np.zeros((0, dim), np.float32) if training_points is None else np.asarray(training_points)
+    labels = np.zeros(0, np.int32) if training_labels is None else np.asarray(training_labels)
+    small = dict(format=np.array(FORMAT_NAME), version=np.array(FORMAT_VERSION),
+                 config=np.array(config.to_yaml()), scans_inserted=np.array(scans_inserted))
+    order = _key_order(keys)
+    total = keys.nbytes + counts.nbytes + points.nbytes + labels.nbytes
+    written = [0]
+
+    def advance(nbytes):
+        written[0] += nbytes
+        if progress is not None:
+            progress(written[0], total, "writing")
+
+    def write(handle):
+        with zipfile.ZipFile(handle, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as archive:
+            for name, array in small.items():
+                _write_member(archive, name, array, None, lambda n: None)
+            _write_member(archive, "keys", keys, order, advance)
+            _write_member(archive, "counts", counts, order, advance)
+            _write_member(archive, "training_points", points, None, advance)
+            _write_member(archive, "training_labels", labels, None, advance)
+
+    atomic_write(path, write)
 
 
-def read_map_file(path) -> dict:
-    """The arrays of a map file, checked for format, version and shapes."""
+def _key_order(keys):
+    """The row order that sorts keys lexicographically, or None when they already are."""
+    if len(keys) < 2 or _strictly_increasing_rows(keys):
+        return None
+    if fits(keys):
+        return np.argsort(pack_keys(keys))  # packing keeps the lexicographic order
+    return np.lexsort(keys.T[::-1])
+
+
+def _write_member(archive, name: str, array, order, advance) -> None:
+    """One .npy member, rows array[order] (or array as is) gathered and written a chunk at a time."""
+    array = np.asarray(array)
+    header = {"descr": np.lib.format.dtype_to_descr(array.dtype), "fortran_order": False, "shape": array.shape}
+    row_bytes = max(array.itemsize * int(np.prod(array.shape[1:])), 1)
+    step = max(CHUNK_BYTES // row_bytes, 1)
+    with archive.open(name + ".npy", "w", force_zip64=True) as member:
+        np.lib.format.write_array_header_1_0(member, header)
+        if array.ndim == 0:
+            member.write(np.ascontiguousarray(array).tobytes())
+            return
+        for start in range(0, len(array), step):
+            rows = array[start:start + step] if order is None else array[order[start:start + step]]
+            rows = np.ascontiguousarray(rows)
+            member.write(memoryview(rows).cast("B"))
+            advance(rows.nbytes)
+
+
+def read_map_file(path, progress=None) -> dict:
+    """The arrays of a map file, checked for format, version and shapes.
+
+    progress, when given, is called as progress(bytes_read, file_bytes, "reading") after each array."""
     path = Path(path)
     if not path.is_file():
         raise MapFileError(f"map file '{path}' does not exist")
+    size = path.stat().st_size
     with open(path, "rb") as handle:
         if handle.read(2) != b"PK":  # numpy would call anything else a pickle and suggest allow_pickle
             raise MapFileError(f"'{path}' is not a tibki map file: it is not an .npz archive")
     try:
         with np.load(path, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}
+            arrays = {}
+            for name in data.files:
+                arrays[name] = data[name]
+                if progress is not None:
+                    progress(min(sum(a.nbytes for a in arrays.values()), size), size, "reading")
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
         raise MapFileError(f"'{path}' is not a readable tibki map file (truncated?): {exc}") from None
     missing = [name for name in _REQUIRED if name not in arrays]
@@ -137,17 +146,3 @@ def _strictly_increasing_rows(keys) -> bool:
     for axis in range(keys.shape[1] - 2, -1, -1):  # decided by the first axis that differs
         greater = (later[:, axis] > earlier[:, axis]) | ((later[:, axis] == earlier[:, axis]) & greater)
     return bool(greater.all())
-
-
-def load_map(path):
-    """A new BKIMap with the contents of a map file (Taichi must be initialised)."""
-    from .map import BKIMap
-
-    arrays = read_map_file(path)
-    bki_map = BKIMap(arrays["config"])
-    bki_map.add_counts(arrays["keys"], arrays["counts"])
-    bki_map.scans_inserted = int(arrays.get("scans_inserted", 0))
-    points, labels = arrays.get("training_points"), arrays.get("training_labels")
-    if bki_map.config.keep_training and points is not None and len(points):
-        bki_map._training = [(points.astype(np.float32), labels.astype(np.int32))]
-    return bki_map

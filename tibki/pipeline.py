@@ -19,7 +19,7 @@ from .config import MapConfig
 from .errors import MapFileError, TibkiError
 from .kernels.posterior import STATE_NAMES
 from .map import BKIMap
-from .mapfile import atomic_write, remove_stale_temps
+from .fileio import atomic_write, remove_stale_temps, write_json
 
 CHECKPOINT_STATE = "checkpoint.json"
 NO_DROPS = {"nonfinite": 0, "out_of_extent": 0, "max_range": 0, "sensor_origin": 0}
@@ -266,12 +266,6 @@ def config_mismatch(recorded: MapConfig, current: MapConfig) -> Optional[str]:
     a, b = recorded.to_dict(), current.to_dict()
     fields = [f"{name} {a.get(name)} vs {b.get(name)}" for name in sorted(set(a) | set(b)) if a.get(name) != b.get(name)]
     return "another configuration: " + ", ".join(fields)
-
-
-def write_json(path, values: dict) -> None:
-    """JSON file, written atomically."""
-    text = json.dumps(values, indent=2).encode()
-    atomic_write(path, lambda handle: handle.write(text))
 
 
 def save_checkpoint(outdir: Path, bki_map: BKIMap, done: int, report: FuseReport,

@@ -6,7 +6,7 @@ frame (UTM northings of ~5·10^6 m) would lose half a metre. Not plyfile: it is 
 """
 import numpy as np
 
-from .mapfile import atomic_write
+from .fileio import atomic_write
 
 _VERTEX = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
 

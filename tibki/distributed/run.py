@@ -3,14 +3,11 @@ import functools
 import json
 from pathlib import Path
 
-from ..mapfile import atomic_write
+from ..fileio import atomic_write
 from ..pipeline import FuseReport
 from . import tasks
 from .tasks import DatasetSpec
-
-MANIFEST = "manifest.json"
-TILED_FORMAT = "tibki-tiled-map"
-TILED_VERSION = 1
+from .tiled import MANIFEST, TILED_FORMAT, TILED_VERSION
 
 
 def chunks_of(indices, chunk_size: int) -> list:

@@ -8,8 +8,11 @@ from ..config import MapConfig
 from ..errors import MapFileError
 from ..keys import row_groups
 from ..voxels import Posterior, VoxelTable
-from .run import MANIFEST, TILED_FORMAT, TILED_VERSION
 from .tasks import tile_of_keys
+
+MANIFEST = "manifest.json"  # the file that lists a tiled map's tiles
+TILED_FORMAT = "tibki-tiled-map"
+TILED_VERSION = 1
 
 
 def is_tiled(path) -> bool:
@@ -19,7 +22,8 @@ def is_tiled(path) -> bool:
 
 
 class TiledMap:
-    """Read access to a tiled map: info, extract, query, and the exports (which call extract).
+    """Read access to a tiled map: info, extract, query, and the exports (which call extract);
+    a tibki.readable.ReadableMap, like BKIMap.
 
     Tiles are loaded one at a time into a Taichi map and freed again, so a query or an export
     needs one tile's memory at a time plus its result."""
@@ -44,7 +48,7 @@ class TiledMap:
                                f"{' …' if len(missing) > 5 else ''}")
 
     def destroy(self) -> None:
-        """Nothing to free: tiles are loaded and freed per call (here for the BKIMap interface)."""
+        """Nothing to free: tiles are loaded and freed per call (here for the ReadableMap interface)."""
 
     def _load(self, entry):
         from ..map import BKIMap

@@ -154,7 +154,7 @@ class World:
 
     def save_mesh(self, path) -> None:
         """Write mesh() as a binary PLY, atomically."""
-        from ..mapfile import atomic_write
+        from ..fileio import atomic_write
 
         data = self.mesh().export(file_type="ply")
         atomic_write(path, lambda handle: handle.write(data))
@@ -167,7 +167,7 @@ class World:
 
     def save(self, path) -> None:
         """Write the world as JSON, atomically."""
-        from ..mapfile import atomic_write
+        from ..fileio import atomic_write
 
         text = self.to_json().encode()
         atomic_write(path, lambda handle: handle.write(text))

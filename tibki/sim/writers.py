@@ -3,7 +3,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..mapfile import atomic_write
+from ..fileio import atomic_write
 from ..readers.poses import matrix_quaternion
 from ..scan_input import apply_pose
 
