@@ -133,3 +133,134 @@ def test_a_write_into_a_missing_folder_names_the_target(tmp_path):
     with pytest.raises(FileNotFoundError) as caught:
         fileio.atomic_write(target, lambda handle: handle.write(b"x"))
     assert caught.value.filename == str(target)
+
+
+def _same_voxels(a, b):
+    a, b = a.extract().sorted(), b.extract().sorted()
+    np.testing.assert_array_equal(a.keys, b.keys)
+    np.testing.assert_array_equal(a.counts, b.counts)
+
+
+def test_a_version_1_file_written_compressed_still_loads(fused_map, tmp_path):
+    # how tibki wrote map files before they were stored uncompressed
+    table = fused_map.extract().sorted()
+    points, labels = fused_map.training_points()
+    path = tmp_path / "v1.npz"
+    np.savez_compressed(path, format=np.array("tibki-map"), version=np.array(1),
+                        config=np.array(fused_map.config.to_yaml()), keys=table.keys.astype(np.int32),
+                        counts=table.counts.astype(np.float32), scans_inserted=np.array(7),
+                        training_points=points, training_labels=labels)
+    loaded = tibki.BKIMap.load(path)
+    try:
+        _same_voxels(loaded, fused_map)
+        assert loaded.scans_inserted == 7
+        np.testing.assert_array_equal(loaded.training_points()[1], labels)
+    finally:
+        loaded.destroy()
+
+
+def test_a_saved_file_is_a_plain_sorted_npz_of_stored_members(fused_map, tmp_path, monkeypatch):
+    import zipfile
+
+    monkeypatch.setattr(mapfile, "CHUNK_BYTES", 1000)  # many chunks, each gathered through the sort order
+    path = tmp_path / "map.npz"
+    fused_map.save(path)
+    with zipfile.ZipFile(path) as archive:
+        assert {i.compress_type for i in archive.infolist()} == {zipfile.ZIP_STORED}
+    table = fused_map.extract().sorted()
+    with np.load(path) as data:  # numpy alone reads it
+        np.testing.assert_array_equal(data["keys"], table.keys)
+        np.testing.assert_array_equal(data["counts"], table.counts)
+        assert str(data["format"]) == "tibki-map" and int(data["version"]) == 1
+
+
+@pytest.mark.parametrize("layout", ["sparse", "hashed", "dense"])
+def test_extract_counts_is_extract_without_the_posterior(make_map, rng, layout):
+    from tibki.runtime import pointer_snodes_supported
+
+    if layout == "sparse" and not pointer_snodes_supported():
+        pytest.skip("no pointer SNodes on this arch")
+    m = make_map(MapConfig(num_class=3, layout=layout, extent=[4.0, 4.0, 4.0], map_center=[1.0, 1.0, 1.0]))
+    m.insert_training((rng.random((300, 3)) * 2).astype(np.float32), rng.integers(0, 3, 300))
+    keys, counts = m.extract_counts()
+    table = m.extract()
+    assert len(keys) == len(table) > 0
+    order, expected = np.lexsort(keys.T[::-1]), table.sorted()
+    np.testing.assert_array_equal(keys[order], expected.keys)
+    np.testing.assert_array_equal(counts[order], expected.counts)
+
+
+def test_kept_training_points_of_a_far_away_map_round_trip(make_map, rng, tmp_path):
+    centre = np.array([5.0e5, 4.0e6, 10.0])  # float32 cannot hold these to a voxel
+    m = make_map(MapConfig(keep_training=True, map_center=centre.tolist()))
+    points = centre + rng.random((200, 3)) * 2
+    m.insert_training(points, rng.integers(0, 2, 200))
+    m.save(tmp_path / "far.npz")
+    loaded = tibki.BKIMap.load(tmp_path / "far.npz")
+    try:
+        np.testing.assert_allclose(loaded.training_points()[0], m.training_points()[0], atol=1e-3)
+        probe = centre + [[1.0, 1.0, 1.0], [0.5, 1.5, 1.2]]
+        np.testing.assert_array_equal(loaded.query_continuous(probe).prob, m.query_continuous(probe).prob)
+    finally:
+        loaded.destroy()
+
+
+def test_save_and_load_report_progress(fused_map, tmp_path, monkeypatch):
+    monkeypatch.setattr(mapfile, "CHUNK_BYTES", 1000)
+    calls = []
+    fused_map.save(tmp_path / "map.npz", progress=lambda *call: calls.append(call))
+    done = [d for d, _, _ in calls]
+    assert {s for _, _, s in calls} == {"writing"} and done == sorted(done) and len(calls) > 2
+    assert done[-1] == calls[-1][1]  # ends at the total
+    calls.clear()
+    tibki.BKIMap.load(tmp_path / "map.npz", progress=lambda *call: calls.append(call)).destroy()
+    stages = [s for _, _, s in calls]
+    assert stages[0] == "reading" and stages[-1] == "inserting"
+    assert calls[-1][0] == calls[-1][1] == len(fused_map.extract())
+
+
+def test_progress_line_waits_a_second_then_prints_one_line(capsys):
+    import io
+
+    quiet = io.StringIO()
+    fileio.ProgressLine("saving m.npz", stream=quiet)(5, 10, "writing")  # under a second: nothing
+    assert quiet.getvalue() == ""
+    stream = io.StringIO()
+    line = fileio.ProgressLine("saving m.npz", stream=stream, after_s=0.0, every_s=0.0)
+    line(5, 10, "writing")
+    line(10, 10, "writing")
+    line.close()
+    printed = stream.getvalue().splitlines()
+    assert printed[0].startswith("saving m.npz: writing 50% (") and printed[1].startswith("saving m.npz: writing 100%")
+
+
+def test_from_counts_builds_the_map_its_counts_describe(make_map, tmp_path):
+    cfg = MapConfig(num_class=3, keep_training=True)
+    keys = np.array([[0, 0, 0], [3, -2, 1]], np.int32)
+    counts = np.array([[1.0, 2.0, 0.0], [0.0, 0.5, 4.0]], np.float32)
+    m = tibki.BKIMap.from_counts(cfg, keys, counts, scans_inserted=3,
+                                 training=(np.array([[0.05, 0.05, 0.05]]), np.array([2])), training_inserted=9)
+    try:
+        table = m.extract().sorted()
+        np.testing.assert_array_equal(table.keys, keys)
+        np.testing.assert_array_equal(table.counts, counts)
+        assert (m.scans_inserted, m.training_inserted) == (3, 9)
+        np.testing.assert_allclose(m.training_points()[0], [[0.05, 0.05, 0.05]], atol=1e-6)
+    finally:
+        m.destroy()
+    with pytest.raises(tibki.ScanError, match="non-negative"):
+        tibki.BKIMap.from_counts(cfg, keys, -counts)
+
+
+def test_a_map_and_a_tiled_map_are_readable_maps(make_map, tmp_path):
+    import json
+
+    from tibki.distributed.tiled import MANIFEST, TILED_FORMAT, TILED_VERSION, TiledMap
+    from tibki.readable import ReadableMap
+
+    assert isinstance(make_map(MapConfig()), ReadableMap)
+    (tmp_path / MANIFEST).write_text(json.dumps({"format": TILED_FORMAT, "version": TILED_VERSION,
+                                                 "config": MapConfig().to_yaml(), "tile_voxels": [64] * 3,
+                                                 "tiles": []}))
+    assert isinstance(TiledMap(tmp_path), ReadableMap)
+    assert not isinstance(mapfile, ReadableMap)

@@ -193,6 +193,7 @@ def fuse(
     from tibki import pipeline
     from tibki.exports import check_export
     from tibki.extent import dataset_origins, dropped_warning, fit_to_data
+    from tibki.fileio import with_progress_line
     from tibki.readers import detect_format, open_dataset
 
     _show_warnings_as_lines()
@@ -273,7 +274,7 @@ def fuse(
         empty = pipeline.nothing_fused(report, len(indices))
         if empty is not None:
             raise TibkiError(f"{empty}; no map written")
-        bki_map.save(outdir / "map.npz")
+        with_progress_line(f"saving {outdir / 'map.npz'}", lambda line: bki_map.save(outdir / "map.npz", line))
         summary = pipeline.write_run_outputs(outdir, bki_map, cfg, report, exports, outdir / "map.npz", started,
                                              dataset=str(dataset), format=fmt, scans=len(indices), arch=running,
                                              arch_requested=arch, threads=threads, **reader.summary())
@@ -376,8 +377,11 @@ def _open_map(path: Path):
     """A BKIMap from a map file, or a TiledMap from a manifest (both have extract, query, destroy)."""
     import tibki
     from tibki.distributed.tiled import TiledMap, is_tiled
+    from tibki.fileio import with_progress_line
 
-    return TiledMap(path) if is_tiled(path) else tibki.BKIMap.load(path)
+    if is_tiled(path):
+        return TiledMap(path)
+    return with_progress_line(f"loading {path}", lambda line: tibki.BKIMap.load(path, line))
 
 
 @command()

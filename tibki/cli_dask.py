@@ -26,6 +26,7 @@ def fuse_with_dask(dataset, fmt, options, indices, cfg, outdir: Path, exports, w
     from tibki.cli import _fail as fail
     from tibki.cli import _start_taichi as start_taichi
     from tibki.distributed import DatasetSpec, TiledMap, fuse_on_dask, fuse_tiled_on_dask
+    from tibki.fileio import with_progress_line
 
     spec = DatasetSpec(str(Path(dataset).resolve()), fmt, {k: str(v) if isinstance(v, Path) else v
                                                           for k, v in options.items() if v is not None})
@@ -62,7 +63,7 @@ def fuse_with_dask(dataset, fmt, options, indices, cfg, outdir: Path, exports, w
     if not tile_size:
         result_map = tibki.BKIMap.from_counts(cfg, counts.keys, counts.counts, counts.scans,
                                               training_inserted=counts.training_points)
-        result_map.save(outdir / "map.npz")
+        with_progress_line(f"saving {outdir / 'map.npz'}", lambda line: result_map.save(outdir / "map.npz", line))
     dask_options = {"workers": workers, "scheduler": scheduler, "chunk_size": chunk_size, "tile_size": tile_size}
     summary = pipeline.write_run_outputs(outdir, result_map, cfg, report, exports,
                                          outdir / ("manifest.json" if tile_size else "map.npz"), started,

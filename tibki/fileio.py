@@ -1,7 +1,10 @@
-"""Writing files safely: atomic replacement, fixed temporary names, clean-up after a killed run, JSON."""
+"""Writing files safely: atomic replacement, fixed temporary names, clean-up after a killed run, JSON;
+and a progress line on stderr for long saves and loads."""
 import json
 import os
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 TEMP_MARK = ".tibki-tmp"  # in the name of every temporary file tibki writes beside its target
@@ -58,3 +61,43 @@ def write_json(path, values: dict) -> None:
     """JSON file, written atomically."""
     text = json.dumps(values, indent=2).encode()
     atomic_write(path, lambda handle: handle.write(text))
+
+
+class ProgressLine:
+    """A progress(done, total, stage) callback for saves and loads that prints one line on stderr
+    (rewritten in place on a terminal) once the operation has taken longer than after_s seconds.
+
+    Call close() when the operation ends: it finishes the line if one was printed."""
+
+    def __init__(self, label: str, stream=None, after_s: float = 1.0, every_s: float = 0.5):
+        self.label, self.stream = label, stream if stream is not None else sys.stderr
+        self.start, self.after_s, self.every_s = time.perf_counter(), after_s, every_s
+        self.last, self.printed = None, False
+
+    def __call__(self, done: int, total: int, stage: str = "") -> None:
+        now = time.perf_counter()
+        if now - self.start < self.after_s or (self.last is not None and now - self.last < self.every_s
+                                                and done < total):
+            return
+        self.last = now
+        share = done / total if total else 1.0
+        text = f"{self.label}: {stage} {share:.0%} ({now - self.start:.1f} s)"
+        terminal = getattr(self.stream, "isatty", lambda: False)()
+        self.stream.write(("\r" + text + "\033[K") if terminal else text + "\n")
+        self.stream.flush()
+        self.printed = True
+
+    def close(self) -> None:
+        """End the line (on a terminal) if anything was printed."""
+        if self.printed and getattr(self.stream, "isatty", lambda: False)():
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def with_progress_line(label: str, operation):
+    """operation(progress) with a ProgressLine(label) as its progress callback (the CLI's saves and loads)."""
+    line = ProgressLine(label)
+    try:
+        return operation(line)
+    finally:
+        line.close()

@@ -476,7 +476,7 @@ class BKIMap:
         bki_map = cls(config)
         try:
             keys, counts = np.asarray(keys), np.asarray(counts)
-            step = 1 << 22
+            step = 1 << 18  # rows per add_counts: its checks' temporaries stay ~15 MB
             for start in range(0, len(keys), step):
                 bki_map.add_counts(keys[start:start + step], counts[start:start + step])
                 if progress is not None:

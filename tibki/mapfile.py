@@ -13,12 +13,12 @@ import numpy as np
 from .config import MapConfig
 from .errors import ConfigError, MapFileError
 from .fileio import atomic_write
-from .keys import fits, pack_keys
+from .keys import BITS, fits, pack_keys
 
 FORMAT_NAME = "tibki-map"
 FORMAT_VERSION = 1
 _REQUIRED = ("format", "version", "config", "keys", "counts")
-CHUNK_BYTES = 16 << 20  # rows are gathered and written this many bytes at a time
+CHUNK_BYTES = 4 << 20  # rows are gathered and written this many bytes at a time
 
 
 def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_points=None, training_labels=None,
@@ -59,9 +59,18 @@ def _key_order(keys):
     """The row order that sorts keys lexicographically, or None when they already are."""
     if len(keys) < 2 or _strictly_increasing_rows(keys):
         return None
-    if fits(keys):
-        return np.argsort(pack_keys(keys))  # packing keeps the lexicographic order
-    return np.lexsort(keys.T[::-1])
+    if not fits(keys):
+        return np.lexsort(keys.T[::-1])
+    # pack_keys's order, built in place a column at a time: 16 bytes a row instead of its ~56
+    bits = BITS[keys.shape[1]]
+    packed = np.add(keys[:, 0], 1 << (bits - 1), dtype=np.int64)
+    column = np.empty(len(keys), np.int64)
+    for axis in range(1, keys.shape[1]):
+        packed <<= bits
+        np.add(keys[:, axis], 1 << (bits - 1), out=column, dtype=np.int64)
+        packed |= column
+    del column
+    return np.argsort(packed)
 
 
 def _write_member(archive, name: str, array, order, advance) -> None:
