@@ -127,8 +127,8 @@ def main(args=None) -> dict:
     parser.add_argument("--arch", default="cpu")
     parser.add_argument("--json", type=Path, default=None)
     options = parser.parse_args(args)
-    beams, azimuths = (8, 256) if options.tiny else (64, 2048)
-    scans, max_range = (1, 20.0) if options.tiny else (options.scans, options.range)
+    beams, azimuths = (8, 128) if options.tiny else (64, 2048)
+    scans, max_range = (1, 10.0) if options.tiny else (options.scans, options.range)
     if not taichi_initialized():
         tibki.init(options.arch)
     bki_map = build_map(scans, options.num_class, max_range, beams, azimuths)

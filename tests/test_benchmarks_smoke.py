@@ -47,3 +47,12 @@ def test_bench_dask_tiny(tmp_path):
     result = load("bench_dask").main(["--tiny", "--json", str(tmp_path / "d.json")])
     assert [c["workers"] for c in result["clusters"]] == [1, 2]
     assert result["clusters"][0]["voxels"] == result["clusters"][1]["voxels"] == result["merge"]["voxels_out"]
+
+
+def test_bench_mapfile_tiny(tmp_path):
+    result = load("bench_mapfile").main(["--tiny", "--json", str(tmp_path / "m.json")])
+    assert (tmp_path / "m.json").is_file()
+    assert result["voxels"] > 0 and result["load_same_voxels"]
+    assert result["file_MB"] > 0 and result["save_MB_per_s"] > 0 and result["load_MB_per_s"] > 0
+    assert result["old_file_MB"] < result["file_MB"]  # the old save deflated; the new one stores
+    assert {c["codec"] for c in result["codecs"]} >= {"zlib-1", "zlib-6"}
