@@ -13,7 +13,7 @@ import numpy as np
 from .config import MapConfig
 from .errors import ConfigError, MapFileError
 from .fileio import atomic_write
-from .keys import BITS, fits, pack_keys
+from .keys import fits, pack_keys
 
 FORMAT_NAME = "tibki-map"
 FORMAT_VERSION = 1
@@ -61,16 +61,9 @@ def _key_order(keys):
         return None
     if not fits(keys):
         return np.lexsort(keys.T[::-1])
-    # pack_keys's order, built in place a column at a time: 16 bytes a row instead of its ~56
-    bits = BITS[keys.shape[1]]
-    packed = np.add(keys[:, 0], 1 << (bits - 1), dtype=np.int64)
-    column = np.empty(len(keys), np.int64)
-    for axis in range(1, keys.shape[1]):
-        packed <<= bits
-        np.add(keys[:, axis], 1 << (bits - 1), out=column, dtype=np.int64)
-        packed |= column
-    del column
-    return np.argsort(packed)
+    # packing keeps the lexicographic order; the stable sort is the faster one on extraction order,
+    # which runs in sorted stretches within each block
+    return np.argsort(pack_keys(keys), kind="stable")
 
 
 def _write_member(archive, name: str, array, order, advance) -> None:
@@ -85,7 +78,7 @@ def _write_member(archive, name: str, array, order, advance) -> None:
             member.write(np.ascontiguousarray(array).tobytes())
             return
         for start in range(0, len(array), step):
-            rows = array[start:start + step] if order is None else array[order[start:start + step]]
+            rows = array[start:start + step] if order is None else np.take(array, order[start:start + step], axis=0)
             rows = np.ascontiguousarray(rows)
             member.write(memoryview(rows).cast("B"))
             advance(rows.nbytes)
