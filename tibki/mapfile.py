@@ -1,9 +1,11 @@
 """Map files: a versioned .npz of sparse pseudocounts (keys + counts), no pickle, atomic writes.
 
 File I/O only: this module writes and reads arrays; building a map from them is BKIMap.from_counts.
-Maps are written as stored (uncompressed) zip members, streamed in row chunks: a save runs at disk
-speed with no copy of the table beyond its sort order (deflate, as np.savez_compressed used, ran at
-~2-5 MB/s of map). Files written compressed by earlier versions read the same way (np.load).
+Maps are written as stored (uncompressed) zip members, streamed in row chunks: no copy of the table
+beyond its sort order, at the speed of the sort and the disk (np.savez_compressed's deflate, used
+before, ran at ~15 MB/s of map; benchmarks/bench_mapfile.py compares the codecs). The file is still
+format version 1: files written compressed by earlier versions read the same way (np.load), and
+earlier versions read these.
 """
 import zipfile
 from pathlib import Path
@@ -57,8 +59,8 @@ def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_po
 
 def _key_order(keys):
     """The row order that sorts keys lexicographically, or None when they already are."""
-    if len(keys) < 2 or _strictly_increasing_rows(keys):
-        return None
+    if len(keys) < 2 or (_strictly_increasing_rows(keys[:4096]) and _strictly_increasing_rows(keys)):
+        return None  # (a map's extraction order is seldom sorted: its first rows tell, without a full pass)
     if not fits(keys):
         return np.lexsort(keys.T[::-1])
     # packing keeps the lexicographic order; the stable sort is the faster one on extraction order,
