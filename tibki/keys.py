@@ -13,19 +13,14 @@ def fits(keys) -> bool:
 
 def pack_keys(keys) -> np.ndarray:
     """One int64 per 2-D or 3-D key; the order of packed keys is the lexicographic order of keys."""
-    keys = np.asarray(keys)
-    if not np.issubdtype(keys.dtype, np.integer):
-        keys = keys.astype(np.int64)
+    keys = np.asarray(keys, np.int64)
     bits = BITS[keys.shape[1]]
     if not fits(keys):
         raise ValueError(f"voxel keys beyond ±2^{bits - 1} cannot be packed; got {keys.min()} … {keys.max()}")
-    # in place, a column at a time: 16 bytes a key of temporaries (a map file's sort of 10⁸ keys)
-    packed = np.add(keys[:, 0], 1 << (bits - 1), dtype=np.int64)
-    column = np.empty(len(keys), np.int64)
+    shifted = keys + (1 << (bits - 1))
+    packed = shifted[:, 0]
     for axis in range(1, keys.shape[1]):
-        packed <<= bits
-        np.add(keys[:, axis], 1 << (bits - 1), out=column, dtype=np.int64)
-        packed |= column
+        packed = (packed << bits) | shifted[:, axis]
     return packed
 
 

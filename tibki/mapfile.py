@@ -63,9 +63,12 @@ def _key_order(keys):
         return None  # (a map's extraction order is seldom sorted: its first rows tell, without a full pass)
     if not fits(keys):
         return np.lexsort(keys.T[::-1])
-    # packing keeps the lexicographic order; the stable sort is the faster one on extraction order,
-    # which runs in sorted stretches within each block
-    return np.argsort(pack_keys(keys), kind="stable")
+    packed = np.empty(len(keys), np.int64)  # packing keeps the lexicographic order
+    step = 1 << 20  # packed a chunk at a time: pack_keys's int64 temporaries stay small
+    for start in range(0, len(keys), step):
+        packed[start:start + step] = pack_keys(keys[start:start + step])
+    # the stable sort is the faster one on extraction order, which runs sorted within each block
+    return np.argsort(packed, kind="stable")
 
 
 def _write_member(archive, name: str, array, order, advance) -> None:
