@@ -10,7 +10,7 @@ Builds a map from simulated 64×2048 LiDAR scans in a large box world (tibki.syn
 Peak memory is tracemalloc's peak of Python/numpy allocations during the call (Taichi's own grid
 is not counted), as a multiple of the map bytes.
 
-    python benchmarks/bench_mapfile.py [--tiny] [--scans 4] [--num-class 2] [--range 80] [--json out.json]
+    python benchmarks/bench_mapfile.py [--tiny] [--scans 2] [--num-class 2,5] [--range 40] [--no-old] [--json out.json]
 """
 import argparse
 import json
@@ -116,24 +116,11 @@ def codec_table(keys, counts, chunk_bytes: int = 16 << 20) -> list:
     return rows
 
 
-def main(args=None) -> dict:
-    """Run the measurement; returns (and with --json writes) the results."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tiny", action="store_true", help="a tiny map (smoke test)")
-    parser.add_argument("--scans", type=int, default=4)
-    parser.add_argument("--num-class", type=int, default=2)
-    parser.add_argument("--range", type=float, default=80.0, help="LiDAR range and world half-size, m")
-    parser.add_argument("--no-old", action="store_true", help="skip the old savez_compressed save (slow)")
-    parser.add_argument("--arch", default="cpu")
-    parser.add_argument("--json", type=Path, default=None)
-    options = parser.parse_args(args)
-    beams, azimuths = (8, 128) if options.tiny else (64, 2048)
-    scans, max_range = (1, 10.0) if options.tiny else (options.scans, options.range)
-    if not taichi_initialized():
-        tibki.init(options.arch)
-    bki_map = build_map(scans, options.num_class, max_range, beams, azimuths)
+def measure(options, num_class: int, beams: int, azimuths: int, scans: int, max_range: float) -> dict:
+    """Save, load, the old save and the codecs on one map of num_class classes."""
+    bki_map = build_map(scans, num_class, max_range, beams, azimuths)
     result = {"scans": scans, "beams": beams, "azimuths": azimuths, "range_m": max_range,
-              "num_class": options.num_class, "layout": bki_map.layout}
+              "num_class": num_class, "layout": bki_map.layout}
     try:
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "map.npz"
@@ -166,6 +153,26 @@ def main(args=None) -> dict:
             result["codecs"] = codec_table(keys[order], counts[order])
     finally:
         bki_map.destroy()
+    return result
+
+
+def main(args=None) -> dict:
+    """Run the measurement for each --num-class; returns (and with --json writes) the results."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tiny", action="store_true", help="a tiny map (smoke test)")
+    parser.add_argument("--scans", type=int, default=2)
+    parser.add_argument("--num-class", default="2,5", help="comma-separated class counts, one map each")
+    parser.add_argument("--range", type=float, default=40.0, help="LiDAR range and world half-size, m")
+    parser.add_argument("--no-old", action="store_true", help="skip the old savez_compressed save (slow)")
+    parser.add_argument("--arch", default="cpu")
+    parser.add_argument("--json", type=Path, default=None)
+    options = parser.parse_args(args)
+    beams, azimuths = (8, 128) if options.tiny else (64, 2048)
+    scans, max_range = (1, 10.0) if options.tiny else (options.scans, options.range)
+    if not taichi_initialized():
+        tibki.init(options.arch)
+    result = {"runs": [measure(options, int(k), beams, azimuths, scans, max_range)
+                       for k in options.num_class.split(",")]}
     print(json.dumps(result, indent=1))
     if options.json is not None:
         options.json.parent.mkdir(parents=True, exist_ok=True)

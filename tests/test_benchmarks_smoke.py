@@ -50,8 +50,9 @@ def test_bench_dask_tiny(tmp_path):
 
 
 def test_bench_mapfile_tiny(tmp_path):
-    result = load("bench_mapfile").main(["--tiny", "--json", str(tmp_path / "m.json")])
-    assert (tmp_path / "m.json").is_file()
+    runs = load("bench_mapfile").main(["--tiny", "--json", str(tmp_path / "m.json")])["runs"]
+    assert (tmp_path / "m.json").is_file() and [r["num_class"] for r in runs] == [2, 5]
+    result = runs[0]
     assert result["voxels"] > 0 and result["load_same_voxels"]
     assert result["file_MB"] > 0 and result["save_MB_per_s"] > 0 and result["load_MB_per_s"] > 0
     assert result["old_file_MB"] < result["file_MB"]  # the old save deflated; the new one stores
