@@ -250,6 +250,8 @@ def test_from_counts_builds_the_map_its_counts_describe(make_map, tmp_path):
         m.destroy()
     with pytest.raises(tibki.ScanError, match="non-negative"):
         tibki.BKIMap.from_counts(cfg, keys, -counts)
+    with pytest.raises(tibki.ScanError, match=r"keys \(M, 3\) and counts \(M, 3\) expected"):
+        tibki.BKIMap.from_counts(cfg, np.zeros((0, 2), np.int32), np.zeros((0, 3), np.float32))
 
 
 def test_a_map_and_a_tiled_map_are_readable_maps(make_map, tmp_path):

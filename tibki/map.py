@@ -477,7 +477,7 @@ class BKIMap:
         try:
             keys, counts = np.asarray(keys), np.asarray(counts)
             step = 1 << 18  # rows per add_counts: its checks' temporaries stay ~15 MB
-            for start in range(0, len(keys), step):
+            for start in range(0, max(len(keys), 1), step):  # once at least: add_counts checks the shapes
                 bki_map.add_counts(keys[start:start + step], counts[start:start + step])
                 if progress is not None:
                     progress(min(start + step, len(keys)), len(keys), "inserting")
