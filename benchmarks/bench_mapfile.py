@@ -10,7 +10,7 @@ Builds a map from simulated 64×2048 LiDAR scans in a large box world (tibki.syn
 Peak memory is tracemalloc's peak of Python/numpy allocations during the call (Taichi's own grid
 is not counted), as a multiple of the map bytes.
 
-    python benchmarks/bench_mapfile.py [--tiny] [--scans 2] [--num-class 2,5] [--range 40] [--no-old] [--json out.json]
+    python benchmarks/bench_mapfile.py [--tiny] [--scans 1] [--num-class 2,5] [--range 40] [--no-old] [--json out.json]
 """
 import argparse
 import json
@@ -156,23 +156,44 @@ def measure(options, num_class: int, beams: int, azimuths: int, scans: int, max_
     return result
 
 
+def run_alone(args, num_class: int) -> dict:
+    """This script's result for one class count, measured in a process of its own."""
+    import subprocess
+    import sys
+
+    args = list(sys.argv[1:] if args is None else args)
+    for flag in ("--num-class", "--json"):  # drop the caller's, with their values
+        while flag in args:
+            del args[args.index(flag):args.index(flag) + 2]
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder) / "run.json"
+        subprocess.run([sys.executable, __file__, *args, "--num-class", str(num_class), "--json", str(out)],
+                       check=True, stdout=subprocess.DEVNULL)
+        return json.loads(out.read_text())
+
+
 def main(args=None) -> dict:
     """Run the measurement for each --num-class; returns (and with --json writes) the results."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tiny", action="store_true", help="a tiny map (smoke test)")
-    parser.add_argument("--scans", type=int, default=2)
+    parser.add_argument("--scans", type=int, default=1)
     parser.add_argument("--num-class", default="2,5", help="comma-separated class counts, one map each")
     parser.add_argument("--range", type=float, default=40.0, help="LiDAR range and world half-size, m")
     parser.add_argument("--no-old", action="store_true", help="skip the old savez_compressed save (slow)")
     parser.add_argument("--arch", default="cpu")
     parser.add_argument("--json", type=Path, default=None)
     options = parser.parse_args(args)
-    beams, azimuths = (8, 128) if options.tiny else (64, 2048)
-    scans, max_range = (1, 10.0) if options.tiny else (options.scans, options.range)
-    if not taichi_initialized():
-        tibki.init(options.arch)
-    result = {"runs": [measure(options, int(k), beams, azimuths, scans, max_range)
-                       for k in options.num_class.split(",")]}
+    classes = [int(k) for k in options.num_class.split(",")]
+    if len(classes) > 1:
+        # one process per map: Taichi never returns sparse memory, and several GB of sparse fields
+        # in one process can segfault (TAICHI_NOTES)
+        result = {"runs": [run_alone(args, k)["runs"][0] for k in classes]}
+    else:
+        beams, azimuths = (8, 128) if options.tiny else (64, 2048)
+        scans, max_range = (1, 10.0) if options.tiny else (options.scans, options.range)
+        if not taichi_initialized():
+            tibki.init(options.arch)
+        result = {"runs": [measure(options, classes[0], beams, azimuths, scans, max_range)]}
     print(json.dumps(result, indent=1))
     if options.json is not None:
         options.json.parent.mkdir(parents=True, exist_ok=True)
