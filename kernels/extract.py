@@ -66,8 +66,8 @@ def count_blocks(blocks: ti.template(), leaf: ti.template(), lo: ti.i32, hi: ti.
 @ti.func
 def _write_block_rows(m, counts: ti.template(), address: ti.template(), B, leaf: ti.template(), key_lo: ti.template(),
                       priors: ti.template(), rule: ti.template(), keys: ti.template(), raw: ti.template(),
-                      table_f: ti.template(), table_i: ti.template()):
-    """Write key, raw counts and posterior of the observed voxels of block B from row m on."""
+                      table_f: ti.template(), table_i: ti.template(), posterior: ti.template()):
+    """Write key, raw counts and (when posterior) the posterior of the observed voxels of block B from row m on."""
     dim = ti.static(len(counts.shape) - 1)  # B may have a trailing channel-block axis
     num_class = ti.static(counts.shape[dim])
     for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
@@ -78,7 +78,8 @@ def _write_block_rows(m, counts: ti.template(), address: ti.template(), B, leaf:
                 keys[m, a] = K[a] + key_lo[a]
             for c in range(num_class):
                 raw[m, c] = counts[channel_index(I, c)]
-            write_posterior(m, counts, I, 1.0, priors, rule, table_f, table_i)
+            if ti.static(posterior):
+                write_posterior(m, counts, I, 1.0, priors, rule, table_f, table_i)
             m += 1
 
 
@@ -87,8 +88,9 @@ def compact_observed(counts: ti.template(), address: ti.template(), blocks: ti.t
                      lo: ti.i32, hi: ti.i32, key_lo: Keys, priors: Priors, rule: StateRule,
                      cursor: ti.types.ndarray(dtype=ti.i64, ndim=1),
                      keys: ti.types.ndarray(dtype=ti.i32, ndim=2), raw: ti.types.ndarray(dtype=ti.f32, ndim=2),
-                     table_f: FloatTable, table_i: IntTable):
-    """Sparse grids: every observed voxel of the active blocks in the slot [lo, hi); cursor[0] must start at 0."""
+                     table_f: FloatTable, table_i: IntTable, posterior: ti.template()):
+    """Sparse grids: every observed voxel of the active blocks in the slot [lo, hi); cursor[0] must start at 0.
+    posterior False writes keys and counts only (a map file needs no more; the tables may be 1 row)."""
     dim = ti.static(len(counts.shape) - 1)
     for B in ti.grouped(blocks):
         n = 0
@@ -98,7 +100,7 @@ def compact_observed(counts: ti.template(), address: ti.template(), blocks: ti.t
                     n += 1
         if n > 0:
             m = ti.atomic_add(cursor[0], ti.cast(n, ti.i64))
-            _write_block_rows(m, counts, address, B, leaf, key_lo, priors, rule, keys, raw, table_f, table_i)
+            _write_block_rows(m, counts, address, B, leaf, key_lo, priors, rule, keys, raw, table_f, table_i, posterior)
 
 
 @ti.func
@@ -131,12 +133,13 @@ def count_numbered_blocks(counts: ti.template(), blocks: ti.i32, block_counts: K
 def compact_numbered_blocks(counts: ti.template(), address: ti.template(), blocks: ti.i32, block_counts: Keys,
                             leaf: ti.template(), offsets: ti.types.ndarray(dtype=ti.i32, ndim=1), key_lo: Keys,
                             priors: Priors, rule: StateRule, keys: ti.types.ndarray(dtype=ti.i32, ndim=2), raw: ti.types.ndarray(dtype=ti.f32, ndim=2),
-                            table_f: FloatTable, table_i: IntTable):
-    """Dense blocks: the observed voxels of block b from row offsets[b] on, for b < blocks."""
+                            table_f: FloatTable, table_i: IntTable, posterior: ti.template()):
+    """Dense blocks: the observed voxels of block b from row offsets[b] on, for b < blocks (posterior: as
+    compact_observed)."""
     dim = ti.static(len(counts.shape) - 1)
     for b in range(blocks):
         _write_block_rows(offsets[b], counts, address, _numbered_block(b, block_counts, dim), leaf, key_lo, priors,
-                          rule, keys, raw, table_f, table_i)
+                          rule, keys, raw, table_f, table_i, posterior)
 
 
 @ti.kernel

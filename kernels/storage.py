@@ -37,15 +37,16 @@ class PointerGrid(Grid):
         """Leaf blocks allocated."""
         return int(extract.count_blocks(self.blocks, self.leaf, self.index_lo, self.index_hi))
 
-    def compact(self, field_key_lo, priors, rule) -> tuple:
+    def compact(self, field_key_lo, priors=None, rule=None) -> tuple:
         """(keys (M, dim) int32 as kernels index them, counts (M, K), float and int posterior tables) of
-        the observed voxels; row order varies between runs (one atomic per block)."""
+        the observed voxels; row order varies between runs (one atomic per block). Without priors and
+        rule, keys and counts only (the tables are None)."""
         count = self.observed_count()
-        keys, counts, table_f, table_i = _tables(count, self.dim, self.channels)
+        keys, counts, table_f, table_i, args = _tables(count, self.dim, self.channels, priors, rule)
         if count:
             cursor = np.zeros(1, np.int64)
             extract.compact_observed(self.field, self.address, self.blocks, self.leaf, self.index_lo, self.index_hi,
-                                     field_key_lo, priors, rule, cursor, keys, counts, table_f, table_i)
+                                     field_key_lo, *args[:2], cursor, keys, counts, *args[2:])
         return keys, counts, table_f, table_i
 
     def clear(self) -> None:
@@ -90,17 +91,18 @@ class _NumberedBlocks(Grid):
         """Leaf blocks holding storage."""
         return self.blocks_in_use()
 
-    def compact(self, field_key_lo, priors, rule) -> tuple:
-        """(keys, counts, float and int posterior tables) of the observed voxels, in block order."""
+    def compact(self, field_key_lo, priors=None, rule=None) -> tuple:
+        """(keys, counts, float and int posterior tables) of the observed voxels, in block order (tables
+        None without priors and rule, as PointerGrid.compact)."""
         per_block = self.observed_per_block()
         count = int(per_block.sum())
-        keys, counts, table_f, table_i = _tables(count, self.dim, self.channels)
+        keys, counts, table_f, table_i, args = _tables(count, self.dim, self.channels, priors, rule)
         if count:
             offsets = np.zeros(len(per_block), np.int64)  # a pool holds < 2^31 voxels: int32 offsets
             np.cumsum(per_block[:-1], out=offsets[1:])
             extract.compact_numbered_blocks(self.field, self.address, self.blocks_in_use(), self.block_counts(),
-                                            self.leaf, offsets.astype(np.int32), field_key_lo, priors, rule,
-                                            keys, counts, table_f, table_i)
+                                            self.leaf, offsets.astype(np.int32), field_key_lo, *args[:2],
+                                            keys, counts, *args[2:])
         return keys, counts, table_f, table_i
 
     def clear(self) -> None:
@@ -181,6 +183,13 @@ def make_grid(layout: str, dim: int, extent_voxels, key_lo, channels: int, dtype
                         at_least=at_least, layout=layout, pool_blocks=pool_blocks, budget=budget)
 
 
-def _tables(count: int, dim: int, channels: int) -> tuple:
-    return (np.empty((count, dim), np.int32), np.empty((count, channels), np.float32),
-            np.empty((count, 4), np.float32), np.empty((count, 3), np.int32))
+def _tables(count: int, dim: int, channels: int, priors, rule) -> tuple:
+    """Output arrays of a compaction, and the kernel's (priors, rule, table_f, table_i, posterior) arguments:
+    one-row stand-ins that no kernel writes when there is no posterior to compute."""
+    keys, counts = np.empty((count, dim), np.int32), np.empty((count, channels), np.float32)
+    if priors is None:
+        stand_ins = (np.ones(max(channels, 1), np.float32), np.zeros(4, np.float32),
+                     np.empty((1, 4), np.float32), np.empty((1, 3), np.int32), False)
+        return keys, counts, None, None, stand_ins
+    table_f, table_i = np.empty((count, 4), np.float32), np.empty((count, 3), np.int32)
+    return keys, counts, table_f, table_i, (priors, rule, table_f, table_i, True)

@@ -68,3 +68,13 @@ def test_bench_memory_tiny(tmp_path):
     assert rows["2³ f16"]["bytes_per_observed_voxel"] < 0.55 * rows["2³ f32"]["bytes_per_observed_voxel"]
     exact = {r["candidate"]: r for r in result["exactness"]}
     assert exact["2³ f32"]["max_rel_error"] < 1e-4 and exact["2³ f32"]["voxels_missing"] == 0
+
+
+def test_bench_mapfile_tiny(tmp_path):
+    runs = load("bench_mapfile").main(["--tiny", "--json", str(tmp_path / "m.json")])["runs"]
+    assert (tmp_path / "m.json").is_file() and [r["num_class"] for r in runs] == [2, 5]
+    result = runs[0]
+    assert result["voxels"] > 0 and result["load_same_voxels"]
+    assert result["file_MB"] > 0 and result["save_MB_per_s"] > 0 and result["load_MB_per_s"] > 0
+    assert result["old_file_MB"] < result["file_MB"]  # the old save deflated; the new one stores
+    assert {c["codec"] for c in result["codecs"]} >= {"zlib-1", "zlib-6"}

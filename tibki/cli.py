@@ -135,7 +135,10 @@ def fuse(
                     [e for e in export.split(",") if e], on_error.value)
     for line in plan.notes:
         typer.echo(line, err=True)
-    hooks = RunHooks(echo=typer.echo, warn=_warn, progress=_progress_bar if progress else None)
+    from tibki.fileio import with_progress_line
+
+    hooks = RunHooks(echo=typer.echo, warn=_warn, progress=_progress_bar if progress else None,
+                     with_progress=with_progress_line)
     if dask:
         from tibki.distributed.fusion_run import DaskFusionRun
 
@@ -235,8 +238,11 @@ def _open_map(path: Path):
     """A BKIMap from a map file, or a TiledMap from a manifest (both have extract, query, destroy)."""
     import tibki
     from tibki.distributed.tiled import TiledMap, is_tiled
+    from tibki.fileio import with_progress_line
 
-    return TiledMap(path) if is_tiled(path) else tibki.BKIMap.load(path)
+    if is_tiled(path):
+        return TiledMap(path)
+    return with_progress_line(f"loading {path}", lambda line: tibki.BKIMap.load(path, line))
 
 
 @command()
@@ -264,7 +270,7 @@ def query(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tile
     if output is None:
         typer.echo(text.rstrip())
     else:
-        from tibki.mapfile import atomic_write
+        from tibki.fileio import atomic_write
 
         atomic_write(output, lambda handle: handle.write(text.encode()))
         typer.echo(f"wrote {output}")
@@ -308,7 +314,7 @@ def eval_command(maps: list[Path] = typer.Argument(..., help="tibki map .npz fil
         _fail(one_line(exc))
     typer.echo(format_results(results))
     if output is not None:
-        from tibki.pipeline import write_json
+        from tibki.fileio import write_json
 
         write_json(output, results)
         typer.echo(f"wrote {output}")

@@ -14,7 +14,7 @@ from .config import MapConfig
 from .evaluation import experiment
 from .evaluation.report import metrics_table
 from .evaluation.truth import world_truth
-from .pipeline import write_json
+from .fileio import write_json
 
 
 @dataclass

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ExportError
+from .fileio import atomic_write, temp_path
 from .kernels.states import OCCUPIED, STATE_NAMES, UNKNOWN
-from .mapfile import atomic_write, temp_path
 from .ply import write_ply_points
 
 FORMATS = ("csv", "ply", "bt", "ot", "png")

@@ -22,11 +22,13 @@ from .extent import dataset_origins, dropped_warning, fit_to_data
 class RunHooks:
     """How a run talks: echo(line) for what it did, warn(line) for what went wrong but not fatally,
     progress(total, done) → a context manager whose value is called as advance(index, stats, report)
-    after each scan (None: no progress display)."""
+    after each scan (None: no progress display), and with_progress(label, operation) → operation's
+    result, where operation(progress) saves the map with a progress(done, total, stage) callback or None."""
 
     echo: Callable = print
     warn: Callable = print
     progress: Optional[Callable] = None
+    with_progress: Callable = staticmethod(lambda label, operation: operation(None))
 
 
 @dataclass
@@ -136,7 +138,7 @@ class FusionRun:
         try:
             self._fuse(bki_map, plan.indices[done:], report, checkpoint, done)
             finish(plan, report, hooks)
-            bki_map.save(plan.outdir / "map.npz")
+            save_map(bki_map, plan.outdir / "map.npz", hooks)
             summary = pipeline.write_run_outputs(plan.outdir, bki_map, plan.config, report, plan.exports,
                                                  plan.outdir / "map.npz", plan.started, **run_fields(plan),
                                                  arch=running, arch_requested=self.arch, threads=self.threads)
@@ -165,6 +167,11 @@ def finish(plan: RunPlan, report, hooks: RunHooks, what: str = "no map written")
     empty = pipeline.nothing_fused(report, len(plan.indices))
     if empty is not None:
         raise TibkiError(f"{empty}; {what}" if what else empty)
+
+
+def save_map(bki_map, path: Path, hooks: RunHooks) -> None:
+    """bki_map.save(path), with the hooks' progress display."""
+    hooks.with_progress(f"saving {path}", lambda progress: bki_map.save(path, progress))
 
 
 def run_fields(plan: RunPlan) -> dict:

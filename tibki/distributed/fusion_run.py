@@ -4,7 +4,7 @@ from pathlib import Path
 
 from .. import pipeline
 from ..errors import TibkiError
-from ..fusion import RunHooks, RunPlan, finish, run_fields
+from ..fusion import RunHooks, RunPlan, finish, run_fields, save_map
 
 
 def open_client(workers: int, scheduler: str = None):
@@ -70,10 +70,9 @@ class DaskFusionRun:
         if self.tile_size:
             result_map = TiledMap(plan.outdir)
         else:
-            result_map = BKIMap(plan.config)
-            result_map.add_counts(counts.keys, counts.counts)
-            result_map.scans_inserted, result_map.training_inserted = counts.scans, counts.training_points
-            result_map.save(plan.outdir / "map.npz")
+            result_map = BKIMap.from_counts(plan.config, counts.keys, counts.counts, counts.scans,
+                                            training_inserted=counts.training_points)
+            save_map(result_map, plan.outdir / "map.npz", hooks)
         dask_options = {"workers": self.workers, "scheduler": self.scheduler, "chunk_size": self.chunk_size,
                         "tile_size": self.tile_size}
         try:
