@@ -21,10 +21,25 @@ def test_bench_suite_tiny(tmp_path):
     assert all(v["measured"] > 0 for v in result["targets"] if v["figure"] != "first_scan_overhead_s")
 
 
-def test_bench_layout_tiny():
+def run_script(name: str, tmp_path, *args) -> dict:
+    """benchmarks/NAME.py --tiny --json … in a process of its own (scripts that build maps of other leaf
+    sizes build trees of their own, and a test process has few to spare: see TIBKI_MAX_TREES); its JSON."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    run = subprocess.run([sys.executable, str(script), "--tiny", "--json", str(tmp_path / "r.json"), *args],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return json.loads((tmp_path / "r.json").read_text())
+
+
+def test_bench_layout_tiny(tmp_path, taichi_runtime):
     from tibki.runtime import pointer_snodes_supported
 
-    result = load("bench_layout").main(["--tiny"])
+    result = run_script("bench_layout", tmp_path, "--arch", taichi_runtime)
     sparse = pointer_snodes_supported()  # the leaf study and the sparse layout need pointer SNodes
     assert [r["leaf"] for r in result["leaf"]] == ([4, 8] if sparse else [])
     assert all(r["training_points_per_s"] > 0 for r in result["leaf"])
@@ -51,16 +66,7 @@ def test_bench_dask_tiny(tmp_path):
 
 def test_bench_memory_tiny(tmp_path):
     """In a process of its own: its eight candidate maps are trees of their own (see TIBKI_MAX_TREES)."""
-    import json
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_memory.py"
-    run = subprocess.run([sys.executable, str(script), "--tiny", "--json", str(tmp_path / "m.json")],
-                         capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr[-2000:]
-    result = json.loads((tmp_path / "m.json").read_text())
+    result = run_script("bench_memory", tmp_path)
     rows = {r["candidate"]: r for r in result["memory"]}
     # counts, not times: 2³ blocks hold fewer empty voxels than 4³; f16 about half the bytes of f32
     # (a little more: it drops voxels of tiny mass)
