@@ -8,8 +8,9 @@ import importlib
 
 from .states import FREE, OCCUPIED, STATE_NAMES, UNKNOWN
 
+# The kernel k(d) is kernels.sparse_kernel.sparse_kernel: its module has its name, so it is not re-exported here.
 _TAICHI_NAMES = {"beta_variance": "posterior", "classify": "posterior", "SPARSE_KERNEL_COEFFS": "sparse_kernel",
-                 "sparse_kernel": "sparse_kernel", "sparse_kernel_unit": "sparse_kernel"}
+                 "sparse_kernel_unit": "sparse_kernel"}
 
 __all__ = ["FREE", "OCCUPIED", "UNKNOWN", "STATE_NAMES", *_TAICHI_NAMES]
 

@@ -64,7 +64,7 @@ def sparse_kernel(d, ell, sf2):
 
         @ti.kernel
         def weight(d: ti.f32) -> ti.f32:
-            return tibki.kernels.sparse_kernel(d, 0.2, 1.0)
+            return tibki.kernels.sparse_kernel.sparse_kernel(d, 0.2, 1.0)
     """
     s = 1.0 - d / ell
     value = ti.cast(0.0, ti.f32)

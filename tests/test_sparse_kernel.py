@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from tibki.kernels import sparse_kernel
+from tibki.kernels.sparse_kernel import sparse_kernel
 from tibki.oracle import sparse_kernel_np
 
 
