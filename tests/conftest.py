@@ -5,6 +5,9 @@ import numpy as np
 import pytest
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+# Where `python -c` children run: not the repository root, whose tibki/ folder (without kernels/, which
+# installs as tibki.kernels) would shadow the installed package.
+CHILD_CWD = Path(__file__).resolve().parent
 DATA = SHARED / "data"
 REFERENCE = SHARED / "reference"
 

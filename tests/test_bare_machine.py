@@ -14,6 +14,8 @@ from tibki.readers import PointFolder
 from tibki.ply import write_ply_points
 from without_open3d import LIBUSB_ERROR, block_open3d, open3d_or_skip
 
+from conftest import CHILD_CWD
+
 
 def test_ply_export_needs_no_open3d(make_map, monkeypatch, tmp_path, rng):
     import trimesh
@@ -72,6 +74,7 @@ def test_ply_scans_without_open3d_name_the_system_package(monkeypatch, tmp_path)
 
 def test_casting_rays_before_taichi_starts_says_so():
     code = "import tibki.sim as sim; sim.make_world('yard').raycast((0, 0, 1), [[1.0, 0, 0]])"
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                            cwd=CHILD_CWD)
     assert result.returncode != 0
     assert "Taichi is not initialised: call ti.init(arch=...) or tibki.init() before casting rays" in result.stderr

@@ -7,7 +7,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from conftest import assert_counts_close
+from conftest import CHILD_CWD, assert_counts_close
 from dataset_writers import room_scans, write_pcd_folder
 from tibki import BKIMap, MapConfig
 from tibki.cli import app
@@ -194,7 +194,7 @@ def test_an_arch_that_does_not_start_is_refused(pcd_folder, tmp_path):
         code = "import sys; from tibki.cli import main; sys.argv[0] = 'tibki'; main()"
         return subprocess.run([sys.executable, "-c", code, "fuse", str(pcd_folder), "-o", str(out), "--arch", arch,
                                "--no-progress", "--threads", "1", "--scans", "0:1"],
-                              capture_output=True, text=True, timeout=300)
+                              capture_output=True, text=True, timeout=300, cwd=CHILD_CWD)
 
     out = tmp_path / "o"
     run = tibki_fuse(out, "cuda")

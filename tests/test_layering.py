@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from conftest import CHILD_CWD
+
 KERNELS = Path(__file__).resolve().parents[1] / "kernels"
 
 
@@ -27,4 +29,4 @@ def test_kernels_import_nothing_from_tibki():
 def test_states_keys_and_config_do_not_import_taichi():
     code = ("import sys, tibki; from tibki.kernels import states, keys; from tibki import FREE, MapConfig; "
             "MapConfig(num_class=4).state_rule_vector(); sys.exit('taichi' in sys.modules)")
-    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+    assert subprocess.run([sys.executable, "-c", code], cwd=CHILD_CWD).returncode == 0

@@ -9,10 +9,12 @@ import taichi as ti
 from tibki import BKIMap, MapConfig
 from tibki.runtime import pointer_snodes_supported
 
+from conftest import CHILD_CWD
+
 
 def test_map_refuses_to_start_taichi_itself():
     code = "import tibki\ntry:\n    tibki.BKIMap()\nexcept RuntimeError as e:\n    print(e)\n"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=CHILD_CWD)
     assert "Taichi is not initialised" in out.stdout
 
 
@@ -85,5 +87,6 @@ def test_tree_limit_is_a_clear_error_not_a_crash():
     code = ("import tibki\ntibki.init('cpu')\na = tibki.BKIMap(tibki.MapConfig())\n"
             "try:\n    tibki.BKIMap(tibki.MapConfig(num_class=3))\nexcept RuntimeError as e:\n    print(e)\n")
     env = {**__import__("os").environ, "TIBKI_MAX_TREES": "1"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
+                         cwd=CHILD_CWD)
     assert "TIBKI_MAX_TREES=1" in out.stdout and "destroy maps" in out.stdout

@@ -60,4 +60,4 @@ def run_cli_without_open3d(args, timeout: float = 600) -> subprocess.CompletedPr
     """`tibki ARGS…` in a child process where open3d cannot be imported."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")])}
     return subprocess.run([sys.executable, "-c", CHILD, *map(str, args)], capture_output=True, text=True,
-                          env=env, timeout=timeout)
+                          env=env, timeout=timeout, cwd=TESTS)  # not the repository root: see conftest.CHILD_CWD
