@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 import tibki
-from tibki.kernels.posterior import FREE, OCCUPIED, UNKNOWN
+from tibki.kernels.states import FREE, OCCUPIED, UNKNOWN
 from tibki.readers import CarmenLog
 
 POLICIES = ("free", "free:1", "free:2", "free:3", "free:5", "free:10")

@@ -16,7 +16,6 @@ ndarray for host kernels or a tuple of constants compiled into a MapView:
 import taichi as ti
 
 from .states import FREE, FREE_THRESH, LARGEST_ALPHA, OCCUPIED, OCCUPIED_THRESH, RULE, UNKNOWN, VAR_THRESH
-from .states import STATE_NAMES, THRESHOLDS, state_rule_vector  # noqa: F401 (the module's public names)
 
 # Columns of the float and integer posterior tables the kernels fill.
 PROB, VAR, LABEL_PROB, LABEL_VAR = 0, 1, 2, 3

@@ -9,7 +9,7 @@ import pytest
 import tibki
 from tibki.errors import ScanError
 from tibki.exports import export_map
-from tibki.kernels.posterior import OCCUPIED
+from tibki.kernels.states import OCCUPIED
 from tibki.readers import PointFolder
 from tibki.ply import write_ply_points
 from without_open3d import LIBUSB_ERROR, block_open3d, open3d_or_skip

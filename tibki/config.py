@@ -212,25 +212,40 @@ class MapConfig:
     @classmethod
     def from_yaml(cls, path) -> "MapConfig":
         """Load from a YAML file of parameter names."""
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise ConfigError(f"config file '{path}' does not exist") from None
-        return cls.from_yaml_text(text, source=f"config file '{path}'")
+        return cls.from_dict(read_yaml_mapping(path), source=f"config file '{path}'")
 
     @classmethod
     def from_yaml_text(cls, text: str, source: str = "config") -> "MapConfig":
         """Parse YAML text written by to_yaml (as map files and manifests hold it)."""
-        try:
-            values = yaml.safe_load(text) or {}
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{source} is not valid YAML: {exc}") from None
-        return cls.from_dict(values, source=source)
+        return cls.from_dict(parse_yaml_mapping(text, source), source=source)
 
     def save_yaml(self, path) -> None:
         """Write every field to a YAML file."""
         Path(path).write_text(self.to_yaml())
+
+
+def parse_yaml_mapping(text: str, source: str) -> dict:
+    """The mapping YAML text holds ({} for none); ConfigError naming source otherwise (one line)."""
+    try:
+        values = yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"{source} is not valid YAML: {first}") from None
+    if not isinstance(values, dict):
+        raise ConfigError(f"{source}: expected a mapping of parameter names, got {type(values).__name__}")
+    return values
+
+
+def read_yaml_mapping(path) -> dict:
+    """The mapping a YAML config file holds; ConfigError naming the file otherwise."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"config file '{path}' does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read config file '{path}': {exc}") from None
+    return parse_yaml_mapping(text, f"config file '{path}'")
 
 
 def _finite(config, name):

@@ -15,11 +15,8 @@ Later files win. A file of an original code keeps its meaning:
 Any other unknown name is still an error that lists the known ones.
 """
 from dataclasses import dataclass, field
-from pathlib import Path
 
-import yaml
-
-from .config import ORIGINAL, MapConfig
+from .config import ORIGINAL, MapConfig, read_yaml_mapping
 from .errors import ConfigError
 
 # Keys of the original codes that steer their ROS nodes, octrees or dataset loops, with why tibki needs none.
@@ -62,25 +59,6 @@ class LayeredConfig:
             lines.append("config: not used by tibki (settings of the original codes' ROS nodes, octrees or "
                          "dataset loops): " + ", ".join(self.not_used))
         return lines + self.notes
-
-
-def read_yaml_mapping(path) -> dict:
-    """The mapping a YAML config file holds; ConfigError naming the file otherwise."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"config file '{path}' does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read config file '{path}': {exc}") from None
-    try:
-        values = yaml.safe_load(text) or {}
-    except yaml.YAMLError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(f"config file '{path}' is not valid YAML: {first}") from None
-    if not isinstance(values, dict):
-        raise ConfigError(f"config file '{path}': expected a mapping of parameter names, got {type(values).__name__}")
-    return values
 
 
 def layer_configs(paths, base: MapConfig = None) -> LayeredConfig:

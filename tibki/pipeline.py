@@ -19,7 +19,7 @@ from .config import MapConfig
 from .errors import MapFileError, TibkiError
 from .kernels.states import STATE_NAMES
 from .map import BKIMap
-from .fileio import atomic_write, remove_stale_temps, write_json
+from .fileio import remove_stale_temps, write_json
 
 CHECKPOINT_STATE = "checkpoint.json"
 NO_DROPS = {"nonfinite": 0, "out_of_extent": 0, "max_range": 0, "sensor_origin": 0}

@@ -43,7 +43,7 @@ class DaskFusionRun:
         """Fuse on the cluster, write OUTDIR and return the summary."""
         from ..map import BKIMap
         from ..runtime import start_backend
-        from . import DatasetSpec, TiledMap, fuse_on_dask, fuse_tiled_on_dask
+        from . import DatasetSpec, TiledMap, fuse_tiled_on_dask
 
         plan, hooks = self.plan, self.hooks
         pipeline.prepare_outdir(plan.outdir)
