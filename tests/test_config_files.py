@@ -32,12 +32,16 @@ def test_bgkoctomap_files_keep_their_thresholds(tmp_path):
                                      "predict"}
 
 
-def test_dynamic_semantic_bki_file_says_the_map_is_static(tmp_path):
+def test_dynamic_semantic_bki_file_sets_the_scene_flow_model(tmp_path):
     layered = layer_configs([write_config(tmp_path, "semantic_bki.yaml", SBKI_METHOD),
                              write_config(tmp_path, "semantickitti.yaml", DBKI_DATASET)])
-    assert layered.config.num_class == 20 and layered.config.priors == [0.001] * 20
-    assert any("spatiotemporal" in line and "static" in line for line in layered.messages())
-    assert {"moving_classes", "flow_ell", "flow_sf2", "input_data_prefix"} <= set(layered.not_used)
+    cfg = layered.config
+    # D-BKI's Semantics() gives free space a prior of 0.1 whatever `prior` says
+    assert cfg.num_class == 20 and cfg.priors == [0.1] + [0.001] * 19
+    assert cfg.spatiotemporal is True and cfg.free_sample is False
+    assert cfg.moving_classes == [0, 1, 3] and (cfg.flow_ell, cfg.flow_sf2) == (2.5, 100)
+    assert "input_data_prefix" in layered.not_used
+    assert not {"moving_classes", "flow_ell", "flow_sf2", "spatiotemporal"} & set(layered.not_used)
 
 
 def test_later_files_win_and_own_files_keep_tibki_defaults(tmp_path):

@@ -75,7 +75,8 @@ def config_overrides(values: dict) -> dict:
             continue
         if _is_list(fields[name]):
             try:
-                value = [float(v) for v in str(value).split(",")]
+                # whole numbers stay integers (class ids); the rest are floats
+                value = [int(v) if v.strip().lstrip("-").isdigit() else float(v) for v in str(value).split(",")]
             except ValueError:
                 raise ConfigError(f"{option_name(name)} must be comma-separated numbers X,Y[,Z], got {value!r}") \
                     from None

@@ -16,6 +16,7 @@ from .errors import ConfigError
 KERNELS = ("sparse", "counting")
 LAYOUTS = ("auto", "sparse", "hashed", "dense")
 STATE_RULES = ("auto", "thresholds", "largest_alpha")
+FORGET_UNITS = ("scans", "seconds")
 
 # Default extent at resolution 0.1 m; it scales with the resolution (same voxel count).
 DEFAULT_EXTENT_AT_0_1 = {2: (1024.0, 1024.0), 3: (1024.0, 1024.0, 64.0)}
@@ -59,6 +60,20 @@ class MapConfig:
             (a dense window of `extent`), or "auto": sparse on CPU and CUDA, hashed elsewhere.
         pool_blocks: leaf blocks the hashed layout allocates at the start (0: 4096); the pool
             doubles when full, except while a view() of the map exists (its kernels hold the fields).
+        spatiotemporal: D-BKI's scene-flow model: every scan brings each point's flow (metres per
+            scan interval); each voxel keeps a flow magnitude f_k per class, its α_k decay by
+            exp(−f_k²) before each scan, and the last scan's moving points are propagated.
+        moving_classes: the dynamic class ids (D-BKI's name); 0 listed means free space is depleted
+            too, and the static classes take the moving points' flow so that they are depleted too.
+        flow_ell, flow_sf2: length scale (m) and σ0 of the Matérn-3/2 kernel that smooths the speeds.
+        flow_reach: the flow kernel reaches voxels within this many metres (−1: ell).
+        flow_gamma: D-BKI's γ: a voxel's flow becomes γ·v̄ + (1 − γ)·f each scan.
+        free_sample: false keeps free space's flow at 0 (D-BKI's flag of that name).
+        propagate: add the last scan's moving points again at x + flow (the paper's propagation;
+            D-BKI's code never runs it: false reproduces that).
+        forget_half_life: observed mass decays towards the prior with this half-life (0 = off).
+        forget_unit: what forget_half_life counts: "scans", or "seconds" of insert_scan's time=.
+        max_mass: clamp each voxel's observed mass Σα to at most this (0 = off), as OctoMap clamps.
     """
 
     resolution: float = 0.1
@@ -85,6 +100,17 @@ class MapConfig:
     keep_training: bool = False
     layout: str = "auto"
     pool_blocks: int = 0
+    spatiotemporal: bool = False
+    moving_classes: Optional[list] = None
+    flow_ell: float = 0.2
+    flow_sf2: float = 0.2
+    flow_reach: float = -1.0
+    flow_gamma: float = 0.75
+    free_sample: bool = True
+    propagate: bool = True
+    forget_half_life: float = 0.0
+    forget_unit: str = "scans"
+    max_mass: float = 0.0
 
     def __post_init__(self) -> None:
         self.validate()
@@ -145,9 +171,35 @@ class MapConfig:
                 raise ConfigError(f"config field '{name}' needs {self.dim} finite numbers, got {values!r}")
         if self.extent is not None and min(self.extent) <= 2 * self.ell:
             raise ConfigError(f"config field 'extent' must exceed 2·ell on every axis, got {self.extent}")
-        for name in ("max_range_free", "keep_training"):
+        self._validate_dynamics()
+        for name in ("max_range_free", "keep_training", "spatiotemporal", "free_sample", "propagate"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"config field '{name}' must be true or false, got {getattr(self, name)!r}")
+
+    def _validate_dynamics(self) -> None:
+        """The scene-flow and forgetting fields."""
+        _positive(self, "flow_ell", "flow_sf2")
+        if _finite(self, "flow_reach") <= 0 and self.flow_reach != -1:
+            raise ConfigError(f"config field 'flow_reach' must be > 0 or -1 (= ell), got {self.flow_reach}")
+        if not 0.0 < _finite(self, "flow_gamma") <= 1.0:
+            raise ConfigError(f"config field 'flow_gamma' must lie in (0, 1], got {self.flow_gamma}")
+        for name in ("forget_half_life", "max_mass"):
+            if _finite(self, name) < 0:
+                raise ConfigError(f"config field '{name}' must be ≥ 0 (0 = off), got {getattr(self, name)}")
+        if self.forget_unit not in FORGET_UNITS:
+            raise ConfigError(f"config field 'forget_unit' must be one of {FORGET_UNITS}, got {self.forget_unit!r}")
+        if self.moving_classes is not None:
+            if isinstance(self.moving_classes, (str, bytes)) or not hasattr(self.moving_classes, "__iter__"):
+                raise ConfigError(f"config field 'moving_classes' must be a list of class ids, got "
+                                  f"{self.moving_classes!r}")
+            for c in self.moving_classes:
+                if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < self.num_class:
+                    raise ConfigError(f"config field 'moving_classes' holds {c!r}: class ids must be integers in "
+                                      f"0 … {self.num_class - 1} (num_class = {self.num_class})")
+            self.moving_classes = sorted(set(int(c) for c in self.moving_classes))
+        if self.spatiotemporal and self.kernel != "sparse":
+            raise ConfigError("config field 'spatiotemporal' needs kernel 'sparse': the scene-flow model smooths "
+                              "flow with kernels (the counting model has none)")
 
     # --- derived values ---------------------------------------------------------
     @property
@@ -159,6 +211,16 @@ class MapConfig:
         if self.priors is not None:
             return [float(p) for p in self.priors]
         return [float(self.prior_B)] + [float(self.prior_A) / (self.num_class - 1)] * (self.num_class - 1)
+
+    @property
+    def flow_reach_m(self) -> float:
+        """How far (m) the flow kernel reaches: flow_reach, or ell when it is −1."""
+        return float(self.ell if self.flow_reach == -1 else self.flow_reach)
+
+    @property
+    def temporal(self) -> bool:
+        """Whether the map changes between scans by more than adding mass (flow, forgetting, clamping)."""
+        return bool(self.spatiotemporal or self.forget_half_life > 0 or self.max_mass > 0)
 
     @property
     def resolved_state_rule(self) -> str:

@@ -10,6 +10,8 @@ Later files win. A file of an original code keeps its meaning:
   `--var-thresh` to make uncertain voxels unknown;
 - parameters that only steer the original's ROS node, octree or dataset loop (topic, block_depth,
   scan_num, …) are accepted and listed once as not used;
+- D-BKI's keys (spatiotemporal, moving_classes, flow_ell, flow_sf2, free_sample) are tibki's fields of
+  the same names, and as in D-BKI's code free space's prior is 0.1 whatever `prior` says;
 - the start is the original recipe (`preset('original')`: free samples up to the hit, ℓ 0.2 m, …),
   not tibki's measured defaults, so that a run with the authors' files is the authors' run.
 Any other unknown name is still an error that lists the known ones.
@@ -35,10 +37,10 @@ NOT_USED = {
     "reproj_img_prefix": "KITTI stereo images", "image_width": "KITTI stereo images",
     "image_height": "KITTI stereo images", "focal_x": "KITTI stereo images", "focal_y": "KITTI stereo images",
     "center_x": "KITTI stereo images", "center_y": "KITTI stereo images", "depth_scaling": "KITTI stereo images",
-    # D-BKI's scene-flow model is not in tibki yet: its parameters are read and the map stays static
-    "spatiotemporal": "D-BKI's scene-flow model (not implemented)", "free_sample": "D-BKI",
-    "moving_classes": "D-BKI", "flow_ell": "D-BKI", "flow_sf2": "D-BKI",
 }
+# D-BKI's own parameters (tibki's fields of the same names); a file of an original code that has them is D-BKI's.
+DBKI_KEYS = ("spatiotemporal", "moving_classes", "flow_ell", "flow_sf2", "free_sample")
+DBKI_FREE_PRIOR = 0.1  # D-BKI's Semantics() sets ms[0] = 0.1 whatever `prior` says
 # Keys only an original code's file has: their presence makes a file one of the originals'.
 ORIGINAL_MARKERS = set(NOT_USED) | {"prior"}
 SEMANTIC_THRESHOLDS = ("free_thresh", "occupied_thresh", "var_thresh")
@@ -74,9 +76,7 @@ def layer_configs(paths, base: MapConfig = None) -> LayeredConfig:
     values = start.to_dict()
     not_used = [key for key in merged if key in NOT_USED]
     notes = []
-    if merged.get("spatiotemporal") is True:
-        notes.append(f"config file '{origin['spatiotemporal']}' asks for D-BKI's spatiotemporal model, which "
-                     f"tibki does not have yet: the map is static")
+    dbki = original and any(key in merged for key in DBKI_KEYS)
     fields = {key: value for key, value in merged.items() if key not in NOT_USED and key != "prior"}
     num_class = fields.get("num_class", values["num_class"])
     if "prior" in merged:
@@ -87,6 +87,8 @@ def layer_configs(paths, base: MapConfig = None) -> LayeredConfig:
             raise ConfigError(f"config file '{origin.get('num_class', origin['prior'])}': 'num_class' must be an "
                               f"integer ≥ 2, got {num_class!r}")
         fields["priors"] = [float(prior)] * num_class
+        if dbki:
+            fields["priors"][0] = DBKI_FREE_PRIOR
         # semantic BKI's rule reads no threshold (module docstring)
         state_rule = fields.get("state_rule", values["state_rule"])
         if num_class > 2 and state_rule in ("auto", "largest_alpha"):

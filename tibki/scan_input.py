@@ -77,17 +77,15 @@ def as_labels(labels, count: int, low: int, num_class: int, name: str = "labels"
     return array.astype(np.int32)
 
 
-def drop_sensor_origin(points: np.ndarray, labels=None, origin=None):
-    """Points exactly at the sensor origin left out: (points, labels, how many were dropped).
+def drop_sensor_origin(points: np.ndarray, origin=None):
+    """Which points to keep (a boolean mask), leaving out those exactly at the sensor origin; None
+    when every point is kept (the arrays that go with the points need no copy then).
 
     A return at the sensor itself is no surface: many drivers write their invalid returns as
     (0, 0, 0) in the sensor frame. origin None means sensor-frame points (the origin is 0);
     else the world-frame origin, compared in the points' own precision."""
     if points.ndim != 2 or len(points) == 0:
-        return points, labels, 0
+        return None
     at = np.zeros(points.shape[1]) if origin is None else np.asarray(origin, np.float64)[:points.shape[1]]
     at_origin = np.all(points == at.astype(points.dtype), axis=1)
-    count = int(at_origin.sum())
-    if count == 0:
-        return points, labels, 0
-    return points[~at_origin], (np.asarray(labels)[~at_origin] if labels is not None else None), count
+    return ~at_origin if at_origin.any() else None

@@ -16,7 +16,8 @@ class Scan:
     else in the sensor frame;
     pose: (dim+1)×(dim+1) sensor-to-world transform; labels: (N,) ints or None;
     timestamp: seconds; source: where it came from (file name), for error messages;
-    free_beams: ends of beams that returned nothing, used as free space only.
+    free_beams: ends of beams that returned nothing, used as free space only;
+    flow: (N, dim) scene flow of each point (metres per scan interval, same frame as points) or None.
 
     Points exactly at the sensor origin ((0, 0, 0) in the sensor frame, the invalid returns of
     many drivers) are no surface: every Scan leaves them out when it is made and counts them in
@@ -31,12 +32,17 @@ class Scan:
     source: str = ""
     free_beams: Optional[np.ndarray] = None  # ends of beams without a return (same frame as points)
     dropped_sensor_origin: int = 0
+    flow: Optional[np.ndarray] = None
 
     def __post_init__(self):
         self.points = host_array(self.points)
         origin = self.origin if self.world_frame else None
-        self.points, self.labels, count = drop_sensor_origin(self.points, self.labels, origin)
-        self.dropped_sensor_origin += count
+        kept = drop_sensor_origin(self.points, origin)
+        if kept is not None:
+            self.points = self.points[kept]
+            self.labels = np.asarray(self.labels)[kept] if self.labels is not None else None
+            self.flow = host_array(self.flow)[kept] if self.flow is not None else None
+            self.dropped_sensor_origin += int((~kept).sum())
 
     @property
     def origin(self) -> np.ndarray:
@@ -49,7 +55,12 @@ class Scan:
         occupancy map (num_class 2) takes every hit as occupied, whatever classes the labels name."""
         frame = {"origin": self.origin} if self.world_frame else {"pose": self.pose}
         labels = self.labels if bki_map.num_class > 2 else None
-        return dict(points=self.points, labels=labels, free_beams=self.free_beams, **frame)
+        temporal = {}
+        if bki_map.config.spatiotemporal:
+            temporal["flow"] = self.flow
+        if bki_map.config.forget_unit == "seconds":
+            temporal["time"] = self.timestamp
+        return dict(points=self.points, labels=labels, free_beams=self.free_beams, **frame, **temporal)
 
     def insert_into(self, bki_map, **kwargs):
         """Fuse this scan into a map; returns its ScanStats."""
