@@ -18,11 +18,12 @@ from .kernels.grid import PoolFullError, release_grid
 from .kernels.hashed import blocks_touched, unique_blocks
 from .kernels.storage import make_grid
 from .runtime import budget_hint, grid_budget, pointer_snodes_supported, require_taichi
-from .scan_input import apply_pose, as_labels, as_origin, as_points
+from .scan_input import apply_pose, as_flow, as_labels, as_origin, as_points
 from .training import ScanStats, TrainingBuilder, TrainingSet
 from .voxels import Posterior, VoxelTable
 
 OUT_OF_EXTENT = ("raise", "drop")
+NO_SPEEDS = np.zeros(1, np.float32)  # scatter_ball's speeds, read only by its flow mode
 # The map origin is map_center rounded to a whole number of this many voxels per axis: grid keys
 # stay integral, and down-sampling cells stay aligned with the world's wherever ds_resolution
 # divides this many voxels (as in every original config).
@@ -87,6 +88,18 @@ class BKIMap:
         self._priors = np.asarray(cfg.class_priors, np.float32)
         self._state_rule = np.asarray(cfg.state_rule_vector(), np.float32)
         self._builder = TrainingBuilder(cfg, host_downsampling=self._grid.downsamples_on_host)
+        self._temporal = None
+        if cfg.temporal:
+            from .dynamics import TemporalModel
+
+            try:
+                self._temporal = TemporalModel(cfg, self.layout, n_vox, key_lo, default_voxels)
+            except ValueError as exc:
+                self._release()
+                raise ExtentError(str(exc)) from None
+            except BaseException:
+                self._release()
+                raise
         self._training = []  # kept (points, labels) when config.keep_training
         self._bins = None
         self._views = weakref.WeakSet()  # a hashed pool must not move under their kernels
@@ -100,7 +113,13 @@ class BKIMap:
         The cleared SNode tree is kept for the next map of the same geometry (Taichi never
         returns sparse memory to the OS, and building many trees is unsafe in Taichi 1.7.4).
         """
+        self._release()
+
+    def _release(self) -> None:
         self._builder.destroy()
+        if getattr(self, "_temporal", None) is not None:
+            self._temporal.destroy()
+            self._temporal = None
         if self._grid is not None:
             release_grid(self._grid)
             self._grid = None
@@ -162,7 +181,7 @@ class BKIMap:
 
     # --- input ---------------------------------------------------------------------
     def insert_scan(self, points, origin=None, pose=None, labels=None, out_of_extent: str = "raise",
-                    free_beams=None) -> ScanStats:
+                    free_beams=None, flow=None, time=None) -> ScanStats:
         """Fuse one range scan.
 
         Args:
@@ -174,21 +193,56 @@ class BKIMap:
             out_of_extent: "raise" (default) or "drop" hits outside the map's extent.
             free_beams: (M, dim) ends of beams without a return (same frame as points): free
                 space along them, no hit; cut at max_range when one is set.
+            flow: (N, dim) scene flow of each point (metres per scan interval, ego-motion
+                compensated; same frame as points, rotated with `pose`): required by, and only
+                taken by, a spatiotemporal map. Points whose flow is not finite are dropped and counted.
+            time: the scan's time in seconds (a map that forgets per second needs it).
         Returns:
             ScanStats: points in, dropped by reason, hits and free samples inserted.
         """
         self._require_alive()
         training = self.training_from_scan(points, origin=origin, pose=pose, labels=labels,
-                                           out_of_extent=out_of_extent, free_beams=free_beams)
-        self._scatter(training.points, training.labels)
+                                           out_of_extent=out_of_extent, free_beams=free_beams, flow=flow)
+        temporal = self._temporal
+        if temporal is None:
+            self._scatter(training.points, training.labels)
+        else:
+            temporal.forget_factor(time)  # checks time before anything changes
+            temporal.predict(self._grid, self._field_key_lo, time)
+            pending = temporal.take_pending()
+            points, labels = training.points, training.labels
+            if pending is not None:  # the last scan's moving points where their flow took them
+                points, labels = np.concatenate([points, pending[0]]), np.concatenate([labels, pending[1]])
+            self._scatter(points, labels)
+            temporal.update_flow(training, self._inv_res, self.resolution, self._reserve, self._inside)
+            temporal.clamp(self._grid)
         self.scans_inserted += 1
         return training.stats
 
+    def flow_of(self, points) -> np.ndarray:
+        """(N, K) flow magnitudes f_k of the voxels that hold the points (0 where none; all 0 unless spatiotemporal)."""
+        self._require_alive()
+        local = self.to_local(as_points(points, self.dim, "query points"))
+        keys = np.floor(local / self.resolution).astype(np.int64)
+        if self._temporal is None:
+            return np.zeros((len(keys), self.num_class), np.float32)
+        inside = np.all((keys >= self._key_lo) & (keys < self._key_lo + np.array(self._grid.shape)), axis=1)
+        out = np.zeros((len(keys), self.num_class), np.float32)
+        if inside.any():
+            out[inside] = self._temporal.flow_at(keys[inside])
+        return out
+
     def training_from_scan(self, points, origin=None, pose=None, labels=None,
-                           out_of_extent: str = "raise", free_beams=None) -> TrainingSet:
+                           out_of_extent: str = "raise", free_beams=None, flow=None) -> TrainingSet:
         """The training set insert_scan would fuse, without touching the map."""
         self._require_alive()
         check_out_of_extent(out_of_extent)
+        spatiotemporal = self.config.spatiotemporal
+        if flow is not None and not spatiotemporal:
+            raise ScanError("flow was given to a map that is not spatiotemporal: create it with "
+                            "MapConfig(spatiotemporal=True, moving_classes=[…]) to use scene flow")
+        if flow is None and spatiotemporal and np.size(points) > 0:
+            raise ScanError("a spatiotemporal map needs the scene flow of every point: insert_scan(..., flow=(N, dim))")
         has_free = free_beams is not None and np.size(free_beams) > 0
         free_beams = as_points(free_beams, self.dim, "free_beams") if has_free else None
         # a scan may be all no-return beams; otherwise it needs points
@@ -196,8 +250,12 @@ class BKIMap:
             else as_points(points, self.dim)
         if (origin is None) == (pose is None):
             raise ScanError("give exactly one of origin (world-frame points) or pose (sensor-frame points)")
+        if flow is not None:
+            flow = as_flow(flow, len(points), self.dim)
         if pose is not None:
             points, origin = apply_pose(points, pose, self.dim)
+            if flow is not None:  # a displacement turns with the sensor, it does not move with it
+                flow = flow @ np.asarray(pose, np.float64)[:self.dim, :self.dim].T
             if free_beams is not None:
                 free_beams, _ = apply_pose(free_beams, pose, self.dim)
         origin = as_origin(origin, self.dim)
@@ -216,16 +274,20 @@ class BKIMap:
                               f"with MapConfig(map_center=…)")
         stats = ScanStats(points_in=len(points))
         if free_beams is not None:
-            free_beams, _ = self._finite_inside(free_beams, None, out_of_extent, stats, "free beam end(s)")
-        points, labels = self._finite_inside(points, labels, out_of_extent, stats, "point(s)")
-        return self._builder.build(points, origin, labels, stats, free_beams)
+            free_beams, _, _ = self._finite_inside(free_beams, None, out_of_extent, stats, "free beam end(s)")
+        points, labels, flow = self._finite_inside(points, labels, out_of_extent, stats, "point(s)", flow)
+        return self._builder.build(points, origin, labels, stats, free_beams, flow)
 
-    def _finite_inside(self, points, labels, out_of_extent: str, stats: ScanStats, what: str):
-        """Drop (and count) non-finite points; raise on, or drop and count, points outside the extent."""
+    def _finite_inside(self, points, labels, out_of_extent: str, stats: ScanStats, what: str, flow=None):
+        """Drop (and count) non-finite points (or flow); raise on, or drop and count, points outside the
+        extent. Returns (points float32, labels, flow float32 or None)."""
         finite = np.all(np.isfinite(points), axis=1)
+        if flow is not None:
+            finite &= np.all(np.isfinite(flow), axis=1)
         stats.dropped_nonfinite += int((~finite).sum())
         points = points[finite]
         labels = labels[finite] if labels is not None else None
+        flow = flow[finite] if flow is not None else None
         inside = self._inside(points)
         if not inside.all():
             if out_of_extent == "raise":
@@ -238,7 +300,9 @@ class BKIMap:
             stats.dropped_out_of_extent += int((~inside).sum())
             points = points[inside]
             labels = labels[inside] if labels is not None else None
-        return np.ascontiguousarray(points, dtype=np.float32), labels
+            flow = flow[inside] if flow is not None else None
+        flow = np.ascontiguousarray(flow, dtype=np.float32) if flow is not None else None
+        return np.ascontiguousarray(points, dtype=np.float32), labels, flow
 
     def insert_training(self, points, labels, out_of_extent: str = "raise") -> int:
         """Fuse ready training points with classes 0 … K−1 (0 = free space); returns how many."""
@@ -249,12 +313,16 @@ class BKIMap:
         if not np.all(np.isfinite(points)):
             raise ScanError(f"training points must be finite: {int((~np.isfinite(points)).any(1).sum())} are not")
         points = self.to_local(points)
-        points, labels = self._finite_inside(points, labels, out_of_extent, ScanStats(), "training point(s)")
+        points, labels, _ = self._finite_inside(points, labels, out_of_extent, ScanStats(), "training point(s)")
         self._scatter(points, labels)
         return len(points)
 
-    def _inside(self, points: np.ndarray) -> np.ndarray:
-        return np.all((points >= self._inner_lo) & (points <= self._inner_hi), axis=1)
+    def _inside(self, points: np.ndarray, reach: float = None) -> np.ndarray:
+        """Which local points keep a ball of radius reach (default ℓ) plus a voxel inside the grid."""
+        if reach is None:
+            return np.all((points >= self._inner_lo) & (points <= self._inner_hi), axis=1)
+        extra = reach - self.config.ell
+        return np.all((points >= self._inner_lo + extra) & (points <= self._inner_hi - extra), axis=1)
 
     def _scatter(self, points: np.ndarray, labels: np.ndarray) -> None:
         if len(points) == 0:
@@ -265,9 +333,9 @@ class BKIMap:
         self._reserve(lambda lo, leaf: blocks_touched(points, self._inv_res, lo, radius, leaf, self._grid.shape))
         grid = self._grid
         if sparse:
-            scatter_kernels.scatter_sparse(grid.field, grid.address, points, labels, self._field_key_lo,
-                                           self._inv_res, np.float32(self.config.ell / self.resolution),
-                                           np.float32(self.config.sf2))
+            scatter_kernels.scatter_ball(grid.field, grid.address, points, labels, NO_SPEEDS, self._field_key_lo,
+                                         self._inv_res, np.float32(radius), np.array([self.config.sf2], np.float32),
+                                         scatter_kernels.SPARSE_MASS)
         else:
             scatter_kernels.scatter_counting(grid.field, grid.address, points, labels, self._field_key_lo,
                                              self._inv_res)
@@ -276,12 +344,12 @@ class BKIMap:
             self._bins = None
         self.training_inserted += len(points)
 
-    def _reserve(self, blocks_of) -> None:
+    def _reserve(self, blocks_of, grid=None) -> None:
         """Storage for the blocks blocks_of(key_lo, leaf) names, before a kernel writes them (the hashed
-        layout gives them pool slots; the others need none)."""
+        layout gives them pool slots; the others need none), in the counts grid or the grid given."""
         try:
-            self._grid.reserve(lambda leaf: blocks_of(self._key_lo.astype(np.int64), leaf),
-                               may_grow=not any(v.alive for v in self._views), budget=grid_budget())
+            (grid or self._grid).reserve(lambda leaf: blocks_of(self._key_lo.astype(np.int64), leaf),
+                                         may_grow=not any(v.alive for v in self._views), budget=grid_budget())
         except PoolFullError as exc:
             raise ExtentError(f"{exc}, and a view() of this map exists: growing the pool would move the "
                               f"map's fields under kernels compiled against the view. Create the map with "

@@ -40,6 +40,19 @@ def as_points(points, dim: int, name: str = "points") -> np.ndarray:
     return array
 
 
+def as_flow(flow, count: int, dim: int) -> np.ndarray:
+    """(count, dim) float64 scene flow from array-like input (numpy, torch, Taichi); ScanError naming
+    `flow` and both shapes unless numeric and one vector per point. Non-finite rows are kept: the map
+    drops those points and counts them."""
+    array = host_array(flow)
+    if array.dtype.kind not in "fiu":
+        raise ScanError(f"flow must be numeric, got dtype {array.dtype}")
+    if array.shape != (count, dim):
+        raise ScanError(f"flow must have shape ({count}, {dim}): one {dim}-D vector per point of the scan, "
+                        f"got {array.shape}")
+    return array.astype(np.float64)
+
+
 def as_origin(origin, dim: int) -> np.ndarray:
     """(dim,) float64 sensor origin; raises ScanError unless finite and of the right length."""
     array = np.asarray(origin, dtype=np.float64).reshape(-1)

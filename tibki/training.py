@@ -7,6 +7,7 @@ each kept beam at d = r, 2r, … < range, one at range − r, and the origin; 5.
 down-sample the free samples. The passes are Taichi kernels over a scratch sparse grid.
 """
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -45,6 +46,7 @@ class TrainingSet:
     points: np.ndarray  # (N, dim) float32
     labels: np.ndarray  # (N,) int32
     stats: ScanStats = field(default_factory=ScanStats)
+    flow: Optional[np.ndarray] = None  # (N, dim) float32 scene flow (0 for free samples), when the scan had it
 
 
 def _cut_beams(ends: np.ndarray, origin: np.ndarray, max_range: float) -> np.ndarray:
@@ -54,13 +56,17 @@ def _cut_beams(ends: np.ndarray, origin: np.ndarray, max_range: float) -> np.nda
     return (origin + offsets * np.minimum(1.0, max_range / np.maximum(lengths, 1e-30))).astype(np.float32)
 
 
-def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labels: int):
+def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labels: int, values=None):
     """(centroids float32, majority labels) per cell floor(x · inv_ds) (float32 arithmetic, as the
-    kernels); sums in float64; ties go to the lowest label. The numpy twin of the scratch-grid passes."""
+    kernels); sums in float64; ties go to the lowest label. The numpy twin of the scratch-grid passes.
+
+    With values ((N, m), e.g. scene flow) a third result: their mean per cell, float32, over all the
+    cell's points (as PCL's VoxelGrid averages every field)."""
     from .kernels.keys import unique_rows
 
     if len(points) == 0:
-        return np.empty((0, points.shape[1]), np.float32), np.empty(0, np.int32)
+        empty = np.empty((0, points.shape[1]), np.float32), np.empty(0, np.int32)
+        return empty if values is None else empty + (np.empty((0, np.shape(values)[1]), np.float32),)
     cells = np.floor(points * np.float32(inv_ds)).astype(np.int64)
     _, inverse = unique_rows(cells)
     count = int(inverse.max()) + 1
@@ -68,7 +74,12 @@ def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labe
     centroids = np.column_stack([np.bincount(inverse, weights=points[:, a].astype(np.float64), minlength=count)
                                  for a in range(points.shape[1])]) / totals[:, None]
     votes = np.bincount(inverse * num_labels + labels, minlength=count * num_labels).reshape(count, num_labels)
-    return centroids.astype(np.float32), votes.argmax(axis=1).astype(np.int32)
+    result = centroids.astype(np.float32), votes.argmax(axis=1).astype(np.int32)
+    if values is None:
+        return result
+    means = np.column_stack([np.bincount(inverse, weights=values[:, a].astype(np.float64), minlength=count)
+                             for a in range(values.shape[1])]) / totals[:, None]
+    return result + (means.astype(np.float32),)
 
 
 class TrainingBuilder:
@@ -119,22 +130,26 @@ class TrainingBuilder:
 
     # --- the recipe -------------------------------------------------------------
     def build(self, hits: np.ndarray, origin: np.ndarray, labels: np.ndarray, stats: ScanStats,
-              free_beams: np.ndarray = None) -> TrainingSet:
+              free_beams: np.ndarray = None, flow: np.ndarray = None) -> TrainingSet:
         """Training set of finite, in-extent hits (N, dim) float32 seen from origin (dim,).
 
         free_beams (M, dim) are ends of beams without a return: free space only, cut at max_range.
+        flow (N, dim): the hits' scene flow; down-sampled with them (the mean per cell), 0 for free samples.
         """
         if free_beams is None:
             free_beams = np.empty((0, self.dim), np.float32)
         try:
-            return self._build(hits, origin, labels, stats, free_beams.astype(np.float32))
+            return self._build(hits, origin, labels, stats, free_beams.astype(np.float32), flow)
         finally:
             self.destroy()
 
-    def _build(self, hits, origin, labels, stats, free_beams) -> TrainingSet:
+    def _build(self, hits, origin, labels, stats, free_beams, flow) -> TrainingSet:
         cfg = self.config
         self._cover(origin, hits, free_beams)
-        if self.ds > 0:
+        if self.ds > 0 and flow is not None:  # the cells' mean flow too: the numpy twin of the passes
+            hits, labels, flow = host_cell_centroids(np.ascontiguousarray(hits, np.float32), np.asarray(labels, np.int32),
+                                                     self._inv_ds, cfg.num_class, flow)
+        elif self.ds > 0:
             hits, labels = self.downsample(hits, labels, cfg.num_class)
         origin32 = origin.astype(np.float32)
         far_ends = np.empty((0, self.dim), np.float32)
@@ -145,6 +160,7 @@ class TrainingBuilder:
             if cfg.max_range_free and far.any():
                 far_ends = _cut_beams(hits[far], origin32, cfg.max_range)
             hits, labels = hits[~far], labels[~far]
+            flow = flow[~far] if flow is not None else None
         if len(free_beams) and cfg.max_range > 0:
             free_beams = _cut_beams(free_beams, origin32, cfg.max_range)
         stats.free_beams = len(free_beams)
@@ -153,7 +169,9 @@ class TrainingBuilder:
         stats.hits, stats.free = len(hits), len(free)
         points = np.concatenate([hits, free]).astype(np.float32)
         all_labels = np.concatenate([labels, np.zeros(len(free), np.int32)]).astype(np.int32)
-        return TrainingSet(points=points, labels=all_labels, stats=stats)
+        if flow is not None:
+            flow = np.concatenate([flow, np.zeros((len(free), self.dim), np.float32)]).astype(np.float32)
+        return TrainingSet(points=points, labels=all_labels, stats=stats, flow=flow)
 
     def downsample(self, points: np.ndarray, labels: np.ndarray, num_class: int):
         """Centroid and majority label per ds_resolution cell."""

@@ -1,0 +1,195 @@
+"""D-BKI's scene-flow model, forgetting and clamping against the float64 oracle and hand-worked cases.
+
+Spatiotemporal maps build flow grids of 3K channels, new Taichi trees; this file runs in a child
+pytest (test_dynamics_runner.py) so that the main test process stays within its tree budget."""
+import math
+
+import numpy as np
+import pytest
+
+from conftest import assert_counts_close
+from tibki import MapConfig
+from tibki.errors import ConfigError, ScanError
+from tibki.oracle import OracleTemporalMap, matern32_np
+
+if __import__("os").environ.get("TIBKI_CHILD_SUITE") != "dynamics":
+    pytest.skip("runs in a child process: tests/test_dynamics_runner.py", allow_module_level=True)
+
+
+def moving_scene(rng, dim, step, num_class, velocity):
+    """A static cloud (class 1) and a moving cluster (the last class) shifted by step·velocity, with flow."""
+    static = rng.uniform(-1.0, 1.0, (400, dim))
+    cluster = rng.normal(0.0, 0.12, (150, dim)) + np.array([0.3] * dim) + step * np.asarray(velocity)
+    points = np.concatenate([static, cluster]).astype(np.float32)
+    labels = np.concatenate([np.ones(len(static)), np.full(len(cluster), num_class - 1)]).astype(np.int64)
+    flow = np.zeros_like(points)
+    flow[len(static):] = velocity
+    return points, labels, flow
+
+
+def assert_matches_oracle(bki_map, oracle, rtol=2e-4):
+    keys, alpha, flow = oracle.tables()
+    table = bki_map.extract()
+    compared = assert_counts_close(keys, alpha, table.keys, table.counts, rtol=rtol, atol=1e-5)
+    assert compared >= len(keys) > 0  # (the engine may hold a few voxels of float32-rounding mass, within atol)
+    centres = (keys + 0.5) * bki_map.resolution
+    np.testing.assert_allclose(bki_map.flow_of(centres), flow, rtol=rtol, atol=1e-5)
+
+
+DYNAMIC = dict(resolution=0.1, ell=0.25, sf2=1.3, spatiotemporal=True, flow_ell=0.3, flow_sf2=0.8, flow_reach=0.35,
+               ds_resolution=0.05, free_resolution=0.2, extent=None)
+
+
+@pytest.mark.parametrize("dim, num_class, layout, options", [
+    (3, 4, "auto", dict(moving_classes=[0, 3])),
+    (3, 4, "hashed", dict(moving_classes=[0, 3])),
+    (2, 3, "auto", dict(moving_classes=[2], free_sample=False)),
+    (3, 4, "dense", dict(moving_classes=[3], extent=[6.0, 6.0, 6.0])),
+    (3, 4, "auto", dict(moving_classes=[0, 3], propagate=False, forget_half_life=4.0, max_mass=6.0)),
+])
+def test_scene_flow_model_matches_oracle_over_scans(make_map, rng, dim, num_class, layout, options):
+    cfg = MapConfig(dim=dim, num_class=num_class, layout=layout, **{**DYNAMIC, **options})
+    m = make_map(cfg)
+    oracle = OracleTemporalMap(cfg)
+    origin = np.zeros(dim)
+    velocity = [0.12, -0.05, 0.0][:dim]
+    for step in range(4):
+        points, labels, flow = moving_scene(rng, dim, step, num_class, velocity)
+        training = m.training_from_scan(points, origin=origin, labels=labels, flow=flow)
+        m.insert_scan(points, origin=origin, labels=labels, flow=flow)
+        oracle.step(training.points, training.labels, training.flow)
+        assert_matches_oracle(m, oracle)
+    assert oracle.flow and max(f.max() for f in oracle.flow.values()) > 0.01  # the flow is not trivially 0
+
+
+def test_hand_worked_flow_decay_and_relaxation(make_map):
+    cfg = MapConfig(num_class=3, **{**DYNAMIC, "ds_resolution": 0.0}, moving_classes=[2], flow_gamma=0.75)
+    m = make_map(cfg)
+    point, v = np.array([[0.05, 0.05, 0.05]]), np.array([[0.3, 0.0, 0.4]])  # |v| = 0.5, at a voxel centre
+    m.insert_training(point, [2])  # mass before the scene-flow scans: α_2 = σ0 at the centre
+    centre = point
+    m.insert_scan(point, origin=[1.0, 0.0, 0.0], labels=[2], flow=v)
+    f1 = 0.75 * 0.8 * 1.0 * 0.5  # γ·σf·m(0)·|v| / 1 point
+    assert m.flow_of(centre)[0, 2] == pytest.approx(f1, rel=1e-5)
+    table = m.extract()
+    mass_2 = table.counts[np.all(table.keys == [0, 0, 0], axis=1)][0, 2]
+    # next scan: a static point elsewhere; the voxel decays by exp(−f1²), its flow relaxes by 1 − γ
+    m.insert_scan(np.array([[2.0, 2.0, 0.05]]), origin=[1.0, 0.0, 0.0], labels=[1], flow=np.zeros((1, 3)))
+    table = m.extract()
+    row = np.all(table.keys == [0, 0, 0], axis=1)
+    expected = mass_2 * math.exp(-f1 ** 2)
+    # propagation: the point moved to (0.35, 0.05, 0.45) is 0.5 m away: beyond ℓ, adds nothing here
+    assert table.counts[row][0, 2] == pytest.approx(expected, rel=1e-5)
+    assert m.flow_of(centre)[0, 2] == pytest.approx(0.25 * f1, rel=1e-5)
+    assert matern32_np(0.0, 0.3, 0.8) == pytest.approx(0.8)
+
+
+def test_static_classes_take_the_moving_speed_when_free_space_moves(make_map):
+    cfg = MapConfig(num_class=3, **{**DYNAMIC, "ds_resolution": 0.0}, moving_classes=[0, 2])
+    m = make_map(cfg)
+    point = np.array([[0.05, 0.05, 0.05]])
+    m.insert_scan(point, origin=[1.0, 0.0, 0.0], labels=[2], flow=[[0.5, 0.0, 0.0]])
+    f = m.flow_of(point)[0]
+    assert f[0] == pytest.approx(f[2], rel=1e-6) and f[1] == pytest.approx(f[2], rel=1e-6) and f[2] > 0
+    quiet = make_map(cfg.replace(moving_classes=[2]))
+    quiet.insert_scan(point, origin=[1.0, 0.0, 0.0], labels=[2], flow=[[0.5, 0.0, 0.0]])
+    f = quiet.flow_of(point)[0]
+    assert f[0] == 0 and f[1] == 0 and f[2] > 0
+
+
+def test_flow_turns_with_the_pose(make_map, rng):
+    cfg = MapConfig(num_class=3, **DYNAMIC, moving_classes=[2])
+    world, sensor = make_map(cfg), make_map(cfg)
+    yaw = 0.7
+    pose = np.eye(4)
+    pose[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+    pose[:3, 3] = [0.2, -0.1, 0.0]
+    local = rng.uniform(-0.8, 0.8, (200, 3)).astype(np.float32)
+    local_flow = np.tile([0.2, 0.0, 0.0], (200, 1))
+    labels = np.full(200, 2)
+    for _ in range(2):
+        sensor.insert_scan(local, pose=pose, labels=labels, flow=local_flow)
+        world.insert_scan(local @ pose[:3, :3].T + pose[:3, 3], origin=pose[:3, 3], labels=labels,
+                          flow=local_flow @ pose[:3, :3].T)
+    a, b = world.extract(), sensor.extract()
+    assert_counts_close(a.keys, a.counts, b.keys, b.counts, rtol=1e-4, atol=1e-5)
+    centres = (a.keys + 0.5) * 0.1
+    np.testing.assert_allclose(world.flow_of(centres), sensor.flow_of(centres), rtol=1e-4, atol=1e-5)
+
+
+def test_forgetting_per_scan_and_per_second(make_map, rng):
+    points = rng.uniform(-1, 1, (300, 3)).astype(np.float32)
+    once = make_map(MapConfig(ds_resolution=0.0))
+    once.insert_scan(points, origin=[0, 0, 0])
+    base = once.extract()
+    per_scan = make_map(MapConfig(ds_resolution=0.0, forget_half_life=2.0))
+    for _ in range(2):
+        per_scan.insert_scan(points, origin=[0, 0, 0])
+    a = per_scan.extract()
+    # second scan: the first's mass halves by 2^(−1/2) before the same mass is added again
+    assert_counts_close(base.keys, base.counts * (1 + 0.5 ** 0.5), a.keys, a.counts, rtol=1e-5, atol=1e-7)
+    per_second = make_map(MapConfig(ds_resolution=0.0, forget_half_life=3.0, forget_unit="seconds"))
+    per_second.insert_scan(points, origin=[0, 0, 0], time=10.0)
+    per_second.insert_scan(points, origin=[0, 0, 0], time=16.0)  # two half-lives later
+    b = per_second.extract()
+    assert_counts_close(base.keys, base.counts * 1.25, b.keys, b.counts, rtol=1e-5, atol=1e-7)
+    with pytest.raises(ScanError, match="before the last scan"):
+        per_second.insert_scan(points, origin=[0, 0, 0], time=15.0)
+    with pytest.raises(ScanError, match="time="):
+        per_second.insert_scan(points, origin=[0, 0, 0])
+    unchanged = per_second.extract()
+    assert_counts_close(b.keys, b.counts, unchanged.keys, unchanged.counts, rtol=0, atol=0)
+
+
+def test_clamping_caps_the_mass_and_keeps_proportions(make_map, rng):
+    points = rng.uniform(-0.5, 0.5, (400, 3)).astype(np.float32)
+    labels = rng.integers(1, 3, len(points))
+    plain, clamped = make_map(MapConfig(num_class=3)), make_map(MapConfig(num_class=3, max_mass=2.0))
+    for m in (plain, clamped):
+        m.insert_scan(points, origin=[0, 0, 0], labels=labels)
+    a, b = plain.extract(), clamped.extract()
+    order_a, order_b = np.lexsort(a.keys.T), np.lexsort(b.keys.T)
+    counts_a, counts_b = a.counts[order_a], b.counts[order_b]
+    expected = counts_a * np.minimum(1.0, 2.0 / counts_a.sum(axis=1))[:, None]
+    np.testing.assert_allclose(counts_b, expected, rtol=1e-5, atol=1e-7)
+    assert (counts_a.sum(axis=1) > 2.0).any()
+
+
+def test_bad_flow_is_refused_or_dropped_and_the_map_is_unchanged(make_map, rng):
+    cfg = MapConfig(num_class=3, **DYNAMIC, moving_classes=[2])
+    m = make_map(cfg)
+    points = rng.uniform(-0.5, 0.5, (50, 3)).astype(np.float32)
+    labels = np.full(50, 2)
+    with pytest.raises(ScanError, match=r"flow must have shape \(50, 3\).*\(50, 2\)"):
+        m.insert_scan(points, origin=[0, 0, 0], labels=labels, flow=np.zeros((50, 2)))
+    with pytest.raises(ScanError, match="needs the scene flow"):
+        m.insert_scan(points, origin=[0, 0, 0], labels=labels)
+    with pytest.raises(ScanError, match="numeric"):
+        m.insert_scan(points, origin=[0, 0, 0], labels=labels, flow=np.full((50, 3), "a"))
+    assert m.num_observed() == 0 and m.scans_inserted == 0
+    flow = np.zeros((50, 3))
+    flow[:7, 1] = np.nan
+    stats = m.insert_scan(points, origin=[0, 0, 0], labels=labels, flow=flow)
+    assert stats.dropped_nonfinite == 7
+    reference = make_map(cfg)
+    reference.insert_scan(points[7:], origin=[0, 0, 0], labels=labels[7:], flow=flow[7:])
+    a, b = m.extract(), reference.extract()
+    assert_counts_close(a.keys, a.counts, b.keys, b.counts, rtol=1e-6, atol=1e-7)
+    static = make_map(MapConfig(num_class=3))
+    with pytest.raises(ScanError, match="not spatiotemporal"):
+        static.insert_scan(points, origin=[0, 0, 0], labels=labels, flow=np.zeros((50, 3)))
+    assert static.num_observed() == 0
+
+
+@pytest.mark.parametrize("changes, match", [
+    (dict(moving_classes=[5]), r"moving_classes.*0 … 2"),
+    (dict(moving_classes="car"), "list of class ids"),
+    (dict(flow_gamma=0.0), "flow_gamma"),
+    (dict(flow_reach=0.0), "flow_reach"),
+    (dict(forget_unit="hours"), "forget_unit"),
+    (dict(max_mass=-1.0), "max_mass"),
+    (dict(kernel="counting"), "spatiotemporal.*sparse"),
+])
+def test_bad_dynamic_config_names_the_field(changes, match):
+    with pytest.raises(ConfigError, match=match):
+        MapConfig(num_class=3, spatiotemporal=True, **changes)

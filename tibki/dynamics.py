@@ -1,0 +1,161 @@
+"""A map's temporal models, run around each scan's update: D-BKI's scene flow, forgetting, clamping.
+
+Per scan, in this order (BKIMap.insert_scan):
+1. predict(time): forgetting scales every count by 2^(−Δ / forget_half_life) (Δ = one scan, or the
+   seconds since the last scan); the flow model decays α_k by exp(−f_k²) wherever f_k > 0;
+2. the scan's training points are scattered, with (propagate) the last scan's moving points at x + v;
+3. after_update(training): the moving points' speeds are smoothed into the flow grid (Matérn-3/2
+   within flow_reach), each voxel's flow becomes γ·v̄ + (1 − γ)·f, and this scan's moving points,
+   moved by their flow, wait for the next scan; clamping caps each voxel's mass at max_mass.
+
+Where this departs from D-BKI's code (src/mapping/bkioctomap.cpp, bki.h, bkioctree_node.cpp) and why:
+- the flow kernel sums over every moving point within flow_reach, not over a block and its face
+  neighbours, and v̄_k divides by the number of class-k points that reach the voxel, where D-BKI
+  divides by all training points of the block's neighbourhood (a count that depends on where the
+  block boundaries fall, and that free samples dilute);
+- the prediction applies to every voxel with flow before each scan, and every such voxel's flow
+  relaxes by (1 − γ) each scan; D-BKI decays only the blocks it updates or that held moving points
+  in the previous scan, and leaves other voxels' flow as it was;
+- static classes take the free-space speed once (D-BKI adds the running free-space sum again for
+  each neighbouring block, counting it up to seven times);
+- free-space speed uses the same Matérn kernel as the moving classes (D-BKI: a sparse kernel of
+  length 2·resolution and σ0 = 1000);
+- decay acts on the observed mass only: the prior stays (D-BKI decays its prior-initialised ms too);
+- propagation runs (D-BKI's `prop` flag is never set, so its code adds none): the moved points add
+  the map's own kernel mass one scan later, as D-BKI's update would; `propagate: false` gives its code.
+"""
+import numpy as np
+import taichi as ti
+
+from .errors import ScanError
+from .kernels import dynamics as dynamics_kernels
+from .kernels import scatter as scatter_kernels
+from .kernels.grid import release_grid
+from .kernels.hashed import blocks_touched
+from .kernels.storage import make_grid
+from .runtime import budget_hint, grid_budget
+
+
+class TemporalModel:
+    """What a temporal map keeps between scans: its flow grid (when spatiotemporal), the moving points
+    waiting to be propagated, and the time of its last scan."""
+
+    def __init__(self, config, layout: str, n_vox, key_lo, at_least):
+        self.config = config
+        self.dim, self.num_class = config.dim, config.num_class
+        self.flow_grid = None
+        if config.spatiotemporal:
+            try:
+                self.flow_grid = make_grid(layout, self.dim, n_vox, key_lo, 3 * self.num_class, ti.f32,
+                                           at_least=at_least, pool_blocks=config.pool_blocks, budget=grid_budget())
+            except (ValueError, RuntimeError) as exc:
+                raise type(exc)(budget_hint(exc)) from None
+        moving = np.zeros(self.num_class, np.int32)
+        moving[list(config.moving_classes or [])] = 1
+        self.moving = moving
+        self.pending = None  # (points, labels) of the last scan's moving points at x + v
+        self.last_time = None
+
+    def destroy(self) -> None:
+        """Give the flow grid back."""
+        if self.flow_grid is not None:
+            release_grid(self.flow_grid)
+            self.flow_grid = None
+
+    # --- the prediction step -----------------------------------------------------------
+    def forget_factor(self, time) -> float:
+        """The factor forgetting scales the counts by before this scan (1 when forgetting is off)."""
+        cfg = self.config
+        if cfg.forget_unit == "seconds" or time is not None:
+            if time is not None and not np.isfinite(time):
+                raise ScanError(f"time must be a finite number of seconds, got {time}")
+            if cfg.forget_unit == "seconds" and cfg.forget_half_life > 0 and time is None:
+                raise ScanError("this map forgets per second (forget_unit 'seconds'): give insert_scan(..., time=) "
+                                "in seconds")
+        if cfg.forget_half_life <= 0:
+            return 1.0
+        if cfg.forget_unit == "scans":
+            return 0.5 ** (1.0 / cfg.forget_half_life)
+        if self.last_time is None:
+            return 1.0
+        elapsed = float(time) - self.last_time
+        if elapsed < 0:
+            raise ScanError(f"scan time {time} s is before the last scan's ({self.last_time} s): scans must come "
+                            f"in time order")
+        return 0.5 ** (elapsed / cfg.forget_half_life)
+
+    def predict(self, counts_grid, counts_key_lo, time) -> None:
+        """Forgetting and the flow decay, before the scan's mass goes in."""
+        factor = self.forget_factor(time)
+        if time is not None:
+            self.last_time = float(time)
+        g = counts_grid
+        if factor < 1.0:
+            dynamics_kernels.scale_counts(g.field, g.blocks, g.leaf, g.index_lo, g.index_hi, np.float32(factor))
+        f = self.flow_grid
+        if f is not None:
+            dynamics_kernels.predict_by_flow(g.field, g.address, counts_key_lo, f.field, f.address, f.blocks, f.leaf,
+                                             f.index_lo, f.index_hi, f.field_key_lo)
+
+    # --- after the update ------------------------------------------------------------------
+    def moving_points(self, training):
+        """(points, labels, speeds) of the training set's points of moving classes ≥ 1 (free samples never move)."""
+        if self.flow_grid is None or training.flow is None or len(training.points) == 0:
+            return None
+        moving = (training.labels > 0) & (self.moving[training.labels] != 0)
+        if not moving.any():
+            return None
+        return (np.ascontiguousarray(training.points[moving]), np.ascontiguousarray(training.labels[moving]),
+                np.ascontiguousarray(training.flow[moving]))
+
+    def update_flow(self, training, inv_res: float, resolution: float, reserve, inside) -> None:
+        """Smooth this scan's moving speeds into the flow grid, relax every voxel's flow, and keep the
+        moving points at x + v for the next scan's propagation (those that stay inside the map)."""
+        cfg, f = self.config, self.flow_grid
+        if f is None:
+            return
+        moved = self.moving_points(training)
+        if moved is not None:  # (flow balls wider than ℓ drop moving points near the map's edge: see below)
+            points, labels, flow = moved
+            speeds = np.linalg.norm(flow.astype(np.float64), axis=1).astype(np.float32)
+            # a flow ball wider than ℓ must stay inside the grid too (the moving points are inside for ℓ)
+            keep = inside(points, max(cfg.flow_reach_m, cfg.ell))
+            points, labels, flow = points[keep], labels[keep], flow[keep]
+            speeds = speeds[keep]
+            moved = moved if keep.any() else None
+        if moved is not None:
+            reach = cfg.flow_reach_m / resolution
+            reserve(lambda lo, leaf: blocks_touched(points, inv_res, lo, reach, leaf, f.shape), f)
+            free_moving = 1.0 if self.moving[0] else 0.0
+            params = np.array([cfg.flow_sf2, resolution / cfg.flow_ell, self.num_class, free_moving], np.float32)
+            scatter_kernels.scatter_ball(f.field, f.address, points, labels, speeds, f.field_key_lo, inv_res,
+                                         np.float32(reach), params, scatter_kernels.FLOW_SPEED)
+            if cfg.propagate:
+                ahead = (points.astype(np.float64) + flow).astype(np.float32)
+                keep = inside(ahead)
+                self.pending = (np.ascontiguousarray(ahead[keep]), labels[keep]) if keep.any() else None
+        if moved is None or not cfg.propagate:
+            self.pending = None
+        dynamics_kernels.update_flow(f.field, f.blocks, f.leaf, f.index_lo, f.index_hi, self.moving,
+                                     int(self.moving[0]), int(cfg.free_sample), np.float32(cfg.flow_gamma))
+
+    def clamp(self, counts_grid) -> None:
+        """OctoMap-style clamping of each voxel's observed mass, when max_mass is set."""
+        if self.config.max_mass > 0:
+            g = counts_grid
+            dynamics_kernels.clamp_mass(g.field, g.blocks, g.leaf, g.index_lo, g.index_hi,
+                                        np.float32(self.config.max_mass))
+
+    def take_pending(self):
+        """The last scan's moving points at x + v (points, labels), or None; they are used once."""
+        pending, self.pending = self.pending, None
+        return pending
+
+    def flow_at(self, local_keys: np.ndarray) -> np.ndarray:
+        """(M, K) flow magnitudes of the voxels at local keys (M, dim)."""
+        out = np.zeros((len(local_keys), self.num_class), np.float32)
+        if self.flow_grid is not None and len(local_keys):
+            f = self.flow_grid
+            dynamics_kernels.read_flow(f.field, f.address, np.ascontiguousarray(local_keys, np.int32),
+                                       f.field_key_lo, out)
+        return out
