@@ -193,3 +193,29 @@ def test_bad_flow_is_refused_or_dropped_and_the_map_is_unchanged(make_map, rng):
 def test_bad_dynamic_config_names_the_field(changes, match):
     with pytest.raises(ConfigError, match=match):
         MapConfig(num_class=3, spatiotemporal=True, **changes)
+
+
+def test_a_saved_temporal_map_goes_on_as_if_never_saved(make_map, rng, tmp_path):
+    from tibki import BKIMap
+
+    cfg = MapConfig(num_class=4, **{**DYNAMIC, "moving_classes": [0, 3], "forget_half_life": 5.0,
+                                    "forget_unit": "seconds"})
+    kept = make_map(cfg)
+    scans = [moving_scene(rng, 3, step, 4, [0.1, 0.05, 0.0]) for step in range(3)]
+    for step, (points, labels, flow) in enumerate(scans[:2]):
+        kept.insert_scan(points, origin=[0, 0, 0], labels=labels, flow=flow, time=0.5 * step)
+    kept.save(tmp_path / "m.npz")
+    loaded = BKIMap.load(tmp_path / "m.npz")
+    try:
+        for m in (kept, loaded):
+            points, labels, flow = scans[2]
+            m.insert_scan(points, origin=[0, 0, 0], labels=labels, flow=flow, time=1.0)
+        a, b = kept.extract(), loaded.extract()
+        assert_counts_close(a.keys, a.counts, b.keys, b.counts, rtol=1e-6, atol=1e-7)
+        centres = (a.keys + 0.5) * 0.1
+        np.testing.assert_allclose(loaded.flow_of(centres), kept.flow_of(centres), rtol=1e-6, atol=1e-7)
+        assert kept.flow_of(centres).max() > 0
+        with pytest.raises(ValueError, match="cannot be merged"):
+            kept.merge(loaded)
+    finally:
+        loaded.destroy()

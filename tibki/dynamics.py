@@ -31,7 +31,7 @@ from .errors import ScanError
 from .kernels import dynamics as dynamics_kernels
 from .kernels import scatter as scatter_kernels
 from .kernels.grid import release_grid
-from .kernels.hashed import blocks_touched
+from .kernels.hashed import blocks_touched, unique_blocks
 from .kernels.storage import make_grid
 from .runtime import budget_hint, grid_budget
 
@@ -150,6 +150,35 @@ class TemporalModel:
         """The last scan's moving points at x + v (points, labels), or None; they are used once."""
         pending, self.pending = self.pending, None
         return pending
+
+    def state(self, origin_key) -> dict:
+        """What a map file keeps of this model, named arrays: the flow of every voxel that has some (world
+        keys), the moving points waiting to be propagated (local frame) and the last scan's time."""
+        state = {"temporal_last_time": np.array(np.nan if self.last_time is None else self.last_time)}
+        if self.flow_grid is not None:
+            f = self.flow_grid
+            keys, values, _, _ = f.compact(f.field_key_lo)
+            state["temporal_flow_keys"] = keys + origin_key.astype(np.int32)
+            state["temporal_flow"] = values[:, :self.num_class]  # (the scan sums are 0 between scans)
+        if self.pending is not None:
+            state["temporal_pending_points"], state["temporal_pending_labels"] = self.pending
+        return state
+
+    def restore(self, arrays: dict, origin_key, reserve) -> None:
+        """Take back what state() gave (arrays as read from a map file)."""
+        last = arrays.get("temporal_last_time")
+        self.last_time = None if last is None or not np.isfinite(float(last)) else float(last)
+        if "temporal_pending_points" in arrays:
+            self.pending = (np.ascontiguousarray(arrays["temporal_pending_points"], np.float32),
+                            np.ascontiguousarray(arrays["temporal_pending_labels"], np.int32))
+        keys = arrays.get("temporal_flow_keys")
+        if self.flow_grid is not None and keys is not None and len(keys):
+            f = self.flow_grid
+            local = np.ascontiguousarray(np.asarray(keys, np.int64) - origin_key, np.int32)
+            values = np.zeros((len(local), 3 * self.num_class), np.float32)
+            values[:, :self.num_class] = arrays["temporal_flow"]
+            reserve(lambda lo, leaf: unique_blocks((local - lo) // leaf), f)
+            scatter_kernels.add_voxel_counts(f.field, f.address, local, values, f.field_key_lo)
 
     def flow_at(self, local_keys: np.ndarray) -> np.ndarray:
         """(M, K) flow magnitudes of the voxels at local keys (M, dim)."""

@@ -436,6 +436,10 @@ class BKIMap:
         """Add another map's pseudocounts (and kept training points) to this one, exactly."""
         self._require_alive()
         self.compatible_with(other)
+        if self._temporal is not None or other._temporal is not None:
+            raise ValueError("maps with a temporal model (spatiotemporal, forgetting or clamping) cannot be merged: "
+                             "their scans act in order (decay, flow), so partial maps do not add up; fuse the scans "
+                             "into one map in time order")
         table = other.extract()
         self.add_counts(table.keys, table.counts)
         if self.config.keep_training:
@@ -479,7 +483,9 @@ class BKIMap:
         from .mapfile import save_counts
 
         keys, counts = self.extract_counts()
-        save_counts(path, self.config, keys, counts, self.scans_inserted, *self.training_points(), progress=progress)
+        extra = self._temporal.state(self._origin_key) if self._temporal is not None else None
+        save_counts(path, self.config, keys, counts, self.scans_inserted, *self.training_points(), progress=progress,
+                    extra=extra)
 
     @classmethod
     def load(cls, path, progress=None) -> "BKIMap":
@@ -488,9 +494,16 @@ class BKIMap:
 
         arrays = read_map_file(path, progress)
         training = arrays.get("training_points"), arrays.get("training_labels")
-        return cls.from_counts(arrays["config"], arrays["keys"], arrays["counts"],
-                               int(arrays.get("scans_inserted", 0)), None if training[0] is None else training,
-                               progress=progress)
+        bki_map = cls.from_counts(arrays["config"], arrays["keys"], arrays["counts"],
+                                  int(arrays.get("scans_inserted", 0)), None if training[0] is None else training,
+                                  progress=progress)
+        if bki_map._temporal is not None:  # the flow, the points to propagate and the time of the last scan
+            try:
+                bki_map._temporal.restore(arrays, bki_map._origin_key, bki_map._reserve)
+            except BaseException:
+                bki_map.destroy()
+                raise
+        return bki_map
 
     @classmethod
     def from_counts(cls, config: MapConfig, keys, counts, scans_inserted: int = 0, training=None,

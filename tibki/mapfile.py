@@ -24,8 +24,9 @@ CHUNK_BYTES = 4 << 20  # rows are gathered and written this many bytes at a time
 
 
 def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_points=None, training_labels=None,
-                progress=None) -> None:
-    """Write a map file from its parts: config, voxel keys (M, dim), raw counts (M, K), atomically.
+                progress=None, extra: dict = None) -> None:
+    """Write a map file from its parts: config, voxel keys (M, dim), raw counts (M, K), atomically;
+    extra: further named arrays, stored as they are (a temporal map's state: BKIMap.temporal_state).
 
     Rows are written in lexicographic key order (what read_map_file's duplicate check expects),
     streamed: memory beyond keys and counts is their sort order and one chunk. progress, when
@@ -37,7 +38,8 @@ def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_po
     small = dict(format=np.array(FORMAT_NAME), version=np.array(FORMAT_VERSION),
                  config=np.array(config.to_yaml()), scans_inserted=np.array(scans_inserted))
     order = _key_order(keys)
-    total = keys.nbytes + counts.nbytes + points.nbytes + labels.nbytes
+    extra = {name: np.asarray(array) for name, array in (extra or {}).items()}
+    total = keys.nbytes + counts.nbytes + points.nbytes + labels.nbytes + sum(a.nbytes for a in extra.values())
     written = [0]
 
     def advance(nbytes):
@@ -53,6 +55,8 @@ def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_po
             _write_member(archive, "counts", counts, order, advance)
             _write_member(archive, "training_points", points, None, advance)
             _write_member(archive, "training_labels", labels, None, advance)
+            for name, array in extra.items():
+                _write_member(archive, name, array, None, advance)
 
     atomic_write(path, write)
 

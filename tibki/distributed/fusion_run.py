@@ -35,6 +35,10 @@ class DaskFusionRun:
             raise TibkiError(f"--tile-size must exceed 2·ell = {2 * plan.config.ell} m, got {tile_size}")
         if chunk_size < 1:
             raise TibkiError(f"--chunk-size must be ≥ 1, got {chunk_size}")
+        if plan.config.temporal:
+            raise TibkiError("a map with a temporal model (spatiotemporal, forget_half_life or max_mass) cannot be "
+                             "fused on Dask: its scans act in time order, so chunks fused apart do not add up; "
+                             "fuse it without --workers/--scheduler")
         self.plan, self.workers, self.scheduler = plan, workers, scheduler
         self.chunk_size, self.tile_size, self.threads = chunk_size, tile_size, threads
         self.hooks = hooks or RunHooks()
