@@ -84,3 +84,12 @@ def test_bench_mapfile_tiny(tmp_path):
     assert result["file_MB"] > 0 and result["save_MB_per_s"] > 0 and result["load_MB_per_s"] > 0
     assert result["old_file_MB"] < result["file_MB"]  # the old save deflated; the new one stores
     assert {c["codec"] for c in result["codecs"]} >= {"zlib-1", "zlib-6"}
+
+
+def test_bench_dynamics_tiny(tmp_path):
+    result = run_script("bench_dynamics", tmp_path, "--rounds", "1")
+    rows = {row["map"]: row for row in result["rows"]}
+    assert set(rows) == {"static", "dbki", "forgetting", "clamping"} and 0 < result["moving_share"] < 1
+    # the same scans make the same training points whatever the model
+    assert len({row["training_points"] for row in rows.values()}) == 1
+    assert rows["static"]["cost_per_point_vs_static"] == 1.0 and all(r["min_s"] > 0 for r in rows.values())
