@@ -124,7 +124,8 @@ class FusionRun:
         running, note = start_backend(self.arch, self.threads)
         if note:
             hooks.warn(note)
-        pipeline.warm_up(plan.config)
+        # No throwaway warm-up map: the first scan compiles (or, from Taichi's offline cache, loads) the
+        # kernels it uses, and its time counts in seconds_fuse.
         source = pipeline.RunSource(plan.dataset, plan.fmt, plan.reader, plan.indices)
         resumed = pipeline.resume_checkpoint(plan.outdir, plan.config, source) if self.resume else None
         if self.resume and resumed is None:
