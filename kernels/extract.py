@@ -1,10 +1,11 @@
 """Compaction of a count grid into dense tables of its observed voxels.
 
-Sparse grids: parallel over active leaf blocks; a block counts its observed voxels,
-takes an output range with one 64-bit atomic, and writes them (row order varies between
-runs). Grids of dense blocks (the dense and hashed layouts) number their blocks, so the
-host turns per-block counts into row offsets and no atomic is needed: OpenGL has no
-64-bit atomics, and the rows come out in block order.
+Rows come out in block-major order: blocks sorted by their index (lexicographically), and within a
+block its voxels row-major, so that a map file needs no sort (tibki.mapfile) and every run lists
+the same map the same way. Sparse grids list their active blocks (list_blocks), the host sorts
+them and turns their observed counts into row offsets; grids of dense blocks (the dense and
+hashed layouts) number their blocks and take offsets the same way. No 64-bit atomic is needed
+(OpenGL has none).
 """
 import taichi as ti
 
@@ -84,13 +85,12 @@ def _write_block_rows(m, counts: ti.template(), address: ti.template(), B, leaf:
 
 
 @ti.kernel
-def compact_observed(counts: ti.template(), address: ti.template(), blocks: ti.template(), leaf: ti.template(),
-                     lo: ti.i32, hi: ti.i32, key_lo: Keys, priors: Priors, rule: StateRule,
-                     cursor: ti.types.ndarray(dtype=ti.i64, ndim=1),
-                     keys: ti.types.ndarray(dtype=ti.i32, ndim=2), raw: ti.types.ndarray(dtype=ti.f32, ndim=2),
-                     table_f: FloatTable, table_i: IntTable, posterior: ti.template()):
-    """Sparse grids: every observed voxel of the active blocks in the slot [lo, hi); cursor[0] must start at 0.
-    posterior False writes keys and counts only (a map file needs no more; the tables may be 1 row)."""
+def list_blocks(counts: ti.template(), blocks: ti.template(), leaf: ti.template(), lo: ti.i32, hi: ti.i32,
+                cursor: ti.types.ndarray(dtype=ti.i32, ndim=1), coords: ti.types.ndarray(dtype=ti.i32, ndim=2),
+                observed: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+    """Sparse grids: the active blocks of the slot [lo, hi) that hold observed voxels, as rows of coords
+    (block index per axis) with their observed voxel counts; cursor[0] must start at 0 and ends at the
+    number of rows (their order varies between runs: the host sorts them)."""
     dim = ti.static(len(counts.shape) - 1)
     for B in ti.grouped(blocks):
         n = 0
@@ -99,8 +99,25 @@ def compact_observed(counts: ti.template(), address: ti.template(), blocks: ti.t
                 if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
                     n += 1
         if n > 0:
-            m = ti.atomic_add(cursor[0], ti.cast(n, ti.i64))
-            _write_block_rows(m, counts, address, B, leaf, key_lo, priors, rule, keys, raw, table_f, table_i, posterior)
+            row = ti.atomic_add(cursor[0], 1)
+            for a in ti.static(range(dim)):
+                coords[row, a] = B[a]
+            observed[row] = n
+
+
+@ti.kernel
+def compact_listed_blocks(counts: ti.template(), address: ti.template(), coords: ti.types.ndarray(dtype=ti.i32, ndim=2),
+                          offsets: ti.types.ndarray(dtype=ti.i64, ndim=1), leaf: ti.template(), key_lo: Keys,
+                          priors: Priors, rule: StateRule, keys: ti.types.ndarray(dtype=ti.i32, ndim=2),
+                          raw: ti.types.ndarray(dtype=ti.f32, ndim=2), table_f: FloatTable, table_i: IntTable,
+                          posterior: ti.template()):
+    """Sparse grids: the observed voxels of block coords[b] from row offsets[b] on (posterior False writes
+    keys and counts only: a map file needs no more; the tables may be 1 row)."""
+    dim = ti.static(len(counts.shape) - 1)
+    for b in range(coords.shape[0]):
+        B = ti.Vector([coords[b, a] for a in ti.static(range(dim))])
+        _write_block_rows(offsets[b], counts, address, B, leaf, key_lo, priors, rule, keys, raw, table_f, table_i,
+                          posterior)
 
 
 @ti.func
@@ -138,7 +155,7 @@ def compact_numbered_blocks(counts: ti.template(), address: ti.template(), block
     compact_observed)."""
     dim = ti.static(len(counts.shape) - 1)
     for b in range(blocks):
-        _write_block_rows(offsets[b], counts, address, _numbered_block(b, block_counts, dim), leaf, key_lo, priors,
+        _write_block_rows(ti.cast(offsets[b], ti.i64), counts, address, _numbered_block(b, block_counts, dim), leaf, key_lo, priors,
                           rule, keys, raw, table_f, table_i, posterior)
 
 

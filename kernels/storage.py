@@ -39,14 +39,24 @@ class PointerGrid(Grid):
 
     def compact(self, field_key_lo, priors=None, rule=None) -> tuple:
         """(keys (M, dim) int32 as kernels index them, counts (M, K), float and int posterior tables) of
-        the observed voxels; row order varies between runs (one atomic per block). Without priors and
-        rule, keys and counts only (the tables are None)."""
-        count = self.observed_count()
+        the observed voxels, in block-major order (kernels/extract.py). Without priors and rule, keys and
+        counts only (the tables are None)."""
+        capacity = self.active_blocks()
+        coords, observed = np.empty((max(capacity, 1), self.dim), np.int32), np.empty(max(capacity, 1), np.int32)
+        cursor = np.zeros(1, np.int32)
+        if capacity:
+            extract.list_blocks(self.field, self.blocks, self.leaf, self.index_lo, self.index_hi, cursor, coords,
+                                observed)
+        listed = int(cursor[0])
+        order = np.lexsort(coords[:listed].T[::-1])
+        coords, observed = np.ascontiguousarray(coords[order]), observed[order]
+        offsets = np.zeros(listed, np.int64)
+        np.cumsum(observed[:-1], out=offsets[1:])
+        count = int(observed.sum())
         keys, counts, table_f, table_i, args = _tables(count, self.dim, self.channels, priors, rule)
         if count:
-            cursor = np.zeros(1, np.int64)
-            extract.compact_observed(self.field, self.address, self.blocks, self.leaf, self.index_lo, self.index_hi,
-                                     field_key_lo, *args[:2], cursor, keys, counts, *args[2:])
+            extract.compact_listed_blocks(self.field, self.address, coords, offsets, self.leaf, field_key_lo,
+                                          *args[:2], keys, counts, *args[2:])
         return keys, counts, table_f, table_i
 
     def clear(self) -> None:
@@ -91,15 +101,25 @@ class _NumberedBlocks(Grid):
         """Leaf blocks holding storage."""
         return self.blocks_in_use()
 
+    def numbered_block_order(self):
+        """The numbered blocks in block-major order (by grid block index), or None when numbering is it."""
+        return None
+
     def compact(self, field_key_lo, priors=None, rule=None) -> tuple:
-        """(keys, counts, float and int posterior tables) of the observed voxels, in block order (tables
-        None without priors and rule, as PointerGrid.compact)."""
+        """(keys, counts, float and int posterior tables) of the observed voxels, in block-major order
+        (tables None without priors and rule, as PointerGrid.compact)."""
         per_block = self.observed_per_block()
         count = int(per_block.sum())
         keys, counts, table_f, table_i, args = _tables(count, self.dim, self.channels, priors, rule)
         if count:
+            order = self.numbered_block_order()
             offsets = np.zeros(len(per_block), np.int64)  # a pool holds < 2^31 voxels: int32 offsets
-            np.cumsum(per_block[:-1], out=offsets[1:])
+            if order is None:
+                np.cumsum(per_block[:-1], out=offsets[1:])
+            else:  # each block's rows start where the blocks before it in that order end
+                starts = np.zeros(len(per_block), np.int64)
+                np.cumsum(per_block[order][:-1], out=starts[1:])
+                offsets[order] = starts
             extract.compact_numbered_blocks(self.field, self.address, self.blocks_in_use(), self.block_counts(),
                                             self.leaf, offsets.astype(np.int32), field_key_lo, *args[:2],
                                             keys, counts, *args[2:])
@@ -135,6 +155,11 @@ class HashedPool(_NumberedBlocks):
     def blocks_in_use(self) -> int:
         """Blocks with pool slots."""
         return self.arena.table.used
+
+    def numbered_block_order(self):
+        """Pool slots sorted by the grid block they hold."""
+        blocks = self.arena.table.blocks[:self.blocks_in_use()]
+        return np.lexsort(np.asarray(blocks).T[::-1])
 
     def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None) -> None:
         """Give the blocks blocks_of(leaf) names ((n, dim) grid blocks, unique) pool slots, growing the

@@ -159,19 +159,58 @@ def test_a_version_1_file_written_compressed_still_loads(fused_map, tmp_path):
         loaded.destroy()
 
 
-def test_a_saved_file_is_a_plain_sorted_npz_of_stored_members(fused_map, tmp_path, monkeypatch):
+def test_a_saved_file_is_a_plain_npz_of_stored_members_in_block_major_order(fused_map, tmp_path, monkeypatch):
     import zipfile
 
-    monkeypatch.setattr(mapfile, "CHUNK_BYTES", 1000)  # many chunks, each gathered through the sort order
+    monkeypatch.setattr(mapfile, "CHUNK_BYTES", 1000)  # many chunks
     path = tmp_path / "map.npz"
     fused_map.save(path)
     with zipfile.ZipFile(path) as archive:
         assert {i.compress_type for i in archive.infolist()} == {zipfile.ZIP_STORED}
-    table = fused_map.extract().sorted()
+    table = fused_map.extract()  # extraction is in block-major order: the file keeps it, unsorted
+    leaf, offset = fused_map.storage.leaf, fused_map.field_key_lo
+    blocks = (table.keys - offset) // leaf
+    assert not mapfile._strictly_increasing_rows(table.keys)
+    assert mapfile._strictly_increasing_rows(np.unique(blocks, axis=0))
     with np.load(path) as data:  # numpy alone reads it
         np.testing.assert_array_equal(data["keys"], table.keys)
         np.testing.assert_array_equal(data["counts"], table.counts)
+        assert data["row_blocks"].tolist() == [leaf, *offset.tolist()]
         assert str(data["format"]) == "tibki-map" and int(data["version"]) == 1
+
+
+def test_rows_out_of_block_major_order_are_sorted_and_a_repeated_key_is_caught(fused_map, tmp_path):
+    keys, counts = fused_map.extract_counts()
+    leaf, offset = fused_map.storage.leaf, fused_map.field_key_lo
+    shuffled = np.random.default_rng(0).permutation(len(keys))
+    path = tmp_path / "shuffled.npz"
+    mapfile.save_counts(path, fused_map.config, keys[shuffled], counts[shuffled], row_blocks=(leaf, offset))
+    with np.load(path) as data:  # the order check failed: lexicographic rows, no row_blocks claim
+        assert "row_blocks" not in data.files and mapfile._strictly_increasing_rows(data["keys"])
+    arrays = {name: np.asarray(value) for name, value in np.load(tmp_path / "shuffled.npz").items()}
+    twice = keys.copy()
+    twice[1] = twice[0]  # a repeated key in a file that claims block-major order
+    bad = tmp_path / "twice.npz"
+    np.savez(bad, **{**arrays, "keys": twice, "counts": counts, "row_blocks": np.array([leaf, *offset])})
+    with pytest.raises(MapFileError, match="more than once"):
+        mapfile.read_map_file(bad)
+
+
+@pytest.mark.parametrize("layout", ["sparse", "hashed", "dense"])
+def test_every_layout_extracts_in_block_major_order_and_files_keep_it(make_map, rng, layout, tmp_path):
+    from tibki.runtime import pointer_snodes_supported
+
+    if layout == "sparse" and not pointer_snodes_supported():
+        pytest.skip("no pointer SNodes on this arch")
+    m = make_map(MapConfig(num_class=3, layout=layout, extent=[4.0, 4.0, 4.0], map_center=[1.0, 1.0, 1.0]))
+    m.insert_training((rng.random((300, 3)) * 2).astype(np.float32), rng.integers(0, 3, 300))
+    keys, _ = m.extract_counts()
+    assert mapfile._block_major(keys, m.storage.leaf, m.field_key_lo)
+    np.testing.assert_array_equal(m.extract().keys, keys)  # the same order every time
+    m.save(tmp_path / "m.npz")
+    with np.load(tmp_path / "m.npz") as data:
+        assert "row_blocks" in data.files
+        np.testing.assert_array_equal(data["keys"], keys)
 
 
 @pytest.mark.parametrize("layout", ["sparse", "hashed", "dense"])

@@ -485,7 +485,7 @@ class BKIMap:
         keys, counts = self.extract_counts()
         extra = self._temporal.state(self._origin_key) if self._temporal is not None else None
         save_counts(path, self.config, keys, counts, self.scans_inserted, *self.training_points(), progress=progress,
-                    extra=extra)
+                    extra=extra, row_blocks=(self._grid.leaf, self.field_key_lo))
 
     @classmethod
     def load(cls, path, progress=None) -> "BKIMap":

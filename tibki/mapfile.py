@@ -24,9 +24,14 @@ CHUNK_BYTES = 4 << 20  # rows are gathered and written this many bytes at a time
 
 
 def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_points=None, training_labels=None,
-                progress=None, extra: dict = None) -> None:
+                progress=None, extra: dict = None, row_blocks=None) -> None:
     """Write a map file from its parts: config, voxel keys (M, dim), raw counts (M, K), atomically;
     extra: further named arrays, stored as they are (a temporal map's state: BKIMap.temporal_state).
+
+    row_blocks (leaf, offset (dim,)): the rows come in block-major order, as a map's compaction gives
+    them (blocks of leaf voxels aligned at offset, sorted, each row-major): checked in one pass and
+    kept as they are, with the order recorded so that loading checks for duplicates in one pass too.
+    Otherwise, or when the check fails, rows are written in lexicographic key order.
 
     Rows are written in lexicographic key order (what read_map_file's duplicate check expects),
     streamed: memory beyond keys and counts is their sort order and one chunk. progress, when
@@ -37,7 +42,11 @@ def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_po
     labels = np.zeros(0, np.int32) if training_labels is None else np.asarray(training_labels)
     small = dict(format=np.array(FORMAT_NAME), version=np.array(FORMAT_VERSION),
                  config=np.array(config.to_yaml()), scans_inserted=np.array(scans_inserted))
-    order = _key_order(keys)
+    if row_blocks is not None and _block_major(keys, *row_blocks):
+        order = None
+        small["row_blocks"] = np.array([row_blocks[0], *row_blocks[1]], np.int64)
+    else:
+        order = _key_order(keys)
     extra = {name: np.asarray(array) for name, array in (extra or {}).items()}
     total = keys.nbytes + counts.nbytes + points.nbytes + labels.nbytes + sum(a.nbytes for a in extra.values())
     written = [0]
@@ -129,13 +138,41 @@ def read_map_file(path, progress=None) -> dict:
     if keys.ndim != 2 or keys.shape[1] != cfg.dim or counts.shape != (len(keys), cfg.num_class):
         raise MapFileError(f"'{path}': keys {keys.shape} and counts {counts.shape} do not fit a "
                            f"{cfg.dim}-D map of {cfg.num_class} classes")
-    _refuse_duplicate_keys(path, keys)
+    _refuse_duplicate_keys(path, keys, arrays.get("row_blocks"))
     return arrays
 
 
-def _refuse_duplicate_keys(path, keys) -> None:
+def _block_major(keys, leaf: int, offset) -> bool:
+    """Whether rows are strictly increasing in block-major order: blocks (keys − offset) // leaf
+    lexicographically, then the voxel within its block row-major (no key twice)."""
+    keys = np.asarray(keys)
+    if len(keys) < 2:
+        return True
+    local = keys.astype(np.int64) - np.asarray(offset, np.int64)
+    if local.min() < 0 or not fits(local // leaf, bias=0):
+        return False
+    leaf, dim = int(leaf), keys.shape[1]
+    step = 1 << 20  # a chunk at a time: the int64 temporaries stay small
+    for start in range(0, len(keys), step):
+        part = local[max(start - 1, 0):start + step]  # one row of overlap with the chunk before
+        within = np.zeros(len(part), np.int64)
+        for a in range(dim):
+            within = within * leaf + part[:, a] % leaf
+        block = pack_keys(part // leaf, bias=0)
+        later = (block[1:] > block[:-1]) | ((block[1:] == block[:-1]) & (within[1:] > within[:-1]))
+        if not later.all():
+            return False
+    return True
+
+
+def _refuse_duplicate_keys(path, keys, row_blocks=None) -> None:
     """A voxel stored twice would have its counts summed on load: refuse the file instead."""
-    if len(keys) < 2 or _strictly_increasing_rows(keys):  # saved maps are sorted: one pass, no sort
+    if len(keys) < 2:
+        return
+    if row_blocks is not None and len(row_blocks) == keys.shape[1] + 1 and row_blocks[0] > 0 \
+            and _block_major(keys, int(row_blocks[0]), row_blocks[1:]):
+        return  # written in block-major order: one pass, no sort
+    if _strictly_increasing_rows(keys):  # older files are sorted lexicographically: one pass too
         return
     if fits(keys):
         packed = pack_keys(keys)
