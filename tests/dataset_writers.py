@@ -25,6 +25,19 @@ def write_pcd_folder(folder, scans):
     return write_scans([Scan(points=p, pose=pose) for pose, (p, _) in zip(poses, scans)], folder)
 
 
+def write_dbki_kitti_sequence(folder, scans_sensor, lidar_poses, labels, flows, tr=None):
+    """A SemanticKITTI sequence in D-BKI's layout: velodyne/NNNNNN.bin, and predictions/ holding
+    NNNNNN.label (raw classes) and NNNNNN.bin (float32 vx vy vz per point); a flow of None writes no
+    flow file for that scan."""
+    folder = write_kitti_sequence(folder, scans_sensor, lidar_poses, tr, labels=labels)
+    predictions = folder / "predictions"
+    (folder / "labels").rename(predictions)
+    for i, flow in enumerate(flows):
+        if flow is not None:
+            (predictions / f"{i:06d}.bin").write_bytes(np.asarray(flow, np.float32).tobytes())
+    return folder
+
+
 def write_carmen_log(path, records, compress=False):
     """FLASER lines from (ranges, (x, y, theta), timestamp)."""
     lines = ["# CARMEN test log", "ODOM 0 0 0 0 0 0 0 host 0"]

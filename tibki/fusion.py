@@ -1,10 +1,11 @@
 """A fusion run, as `tibki fuse` makes it and scripts can too: plan it, then run it.
 
-`plan_run` decides and checks everything before a scan is fused (reader, config, scan selection,
-map placement, exports, output folder); `FusionRun(plan).run()` fuses in this process (checkpoints,
-resume) and `distributed.DaskFusionRun(plan, …).run()` on Dask, with the same outputs: map.npz (or a
-tiled map), config.yaml, the exports and summary.json, written last. The command line only parses
-its options into a plan and runs it; what a run says goes through `RunHooks`.
+`plan_run` decides and checks everything before a scan is fused (reader, config, scene flow for a
+spatiotemporal map, scan selection, map placement, exports, output folder); `FusionRun(plan).run()`
+fuses in this process (checkpoints, resume) and `distributed.DaskFusionRun(plan, …).run()` on Dask,
+with the same outputs: map.npz (or a tiled map), config.yaml, the exports and summary.json, written
+last. The command line only parses its options into a plan and runs it; what a run says goes
+through `RunHooks`.
 """
 import time
 from dataclasses import dataclass, field
@@ -93,6 +94,7 @@ def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files
         base = layered.config
     changes = {k: v for k, v in (overrides or {}).items() if v is not None}
     config = (base or MapConfig()).replace(**changes, dim=reader.dim)
+    check_flow(config, reader, dataset, fmt)
     for name in exports:
         check_export(name, config.dim)
     indices = select_scans(len(reader), scans, stride, dataset)
@@ -101,6 +103,18 @@ def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files
         notes.append(placement)
     outdir = Path(outdir) if outdir else Path("results") / f"{dataset.stem}-{datetime.now():%Y%m%d-%H%M%S}"
     return RunPlan(dataset, fmt, reader, reader_options, config, indices, outdir, list(exports), on_error, notes)
+
+
+FLOW_INPUTS = ("PCD files with fields vx vy vz, or a SemanticKITTI label folder with D-BKI's flow files "
+               "NNNNNN.bin (3 float32 per point; --labels predictions)")
+
+
+def check_flow(config: MapConfig, reader, dataset, fmt: str) -> None:
+    """A spatiotemporal map needs each point's scene flow: refuse, before fusing, a dataset whose reader
+    brings none."""
+    if config.spatiotemporal and not getattr(reader, "has_flow", False):
+        raise TibkiError(f"'{dataset}' ({fmt}) carries no scene flow, which a spatiotemporal map needs for every "
+                         f"point; flow comes from {FLOW_INPUTS}")
 
 
 class FusionRun:

@@ -40,6 +40,19 @@ def as_points(points, dim: int, name: str = "points") -> np.ndarray:
     return array
 
 
+def as_flow(flow, n: int, dim: int) -> np.ndarray:
+    """(n, dim) float32 scene flow, one vector per point, from array-like input (numpy, torch, Taichi);
+    raises ScanError naming `flow` unless it is numeric and of that shape. NaN values are kept: the
+    map leaves their points out and counts them."""
+    array = host_array(flow)
+    if array.dtype.kind not in "fiu":
+        raise ScanError(f"flow must be numeric, got dtype {array.dtype}")
+    if array.shape != (n, dim):
+        raise ScanError(f"flow must have shape ({n}, {dim}), one {dim}-D vector per point of the scan, "
+                        f"got shape {array.shape}")
+    return array.astype(np.float32, copy=False)
+
+
 def as_origin(origin, dim: int) -> np.ndarray:
     """(dim,) float64 sensor origin; raises ScanError unless finite and of the right length."""
     array = np.asarray(origin, dtype=np.float64).reshape(-1)

@@ -43,7 +43,8 @@ def detect_format(path) -> str:
 
 
 def open_dataset(path, fmt: str = None, **options):
-    """A reader for the dataset at path. Options: label_map, labels ("labels"/"predictions"),
+    """A reader for the dataset at path. Options: label_map, labels ("labels"/"predictions"), flow
+    (SemanticKITTI flow files: None when present, True, False),
     poses (PLY/NPY folders), cloud_topic / pose_topic (bags), no_return ("skip", "free",
     "free:R") and on_bad_record ("raise", "skip") (CARMEN logs)."""
     fmt = fmt or detect_format(path)
@@ -54,7 +55,8 @@ def open_dataset(path, fmt: str = None, **options):
     if fmt == "kitti":
         return KittiSequence(path)
     if fmt == "semantickitti":
-        return KittiSequence(path, labels=options.get("labels") or "labels", label_map=options.get("label_map"))
+        return KittiSequence(path, labels=options.get("labels") or "labels", label_map=options.get("label_map"),
+                             flow=options.get("flow"))
     if fmt == "carmen":
         return CarmenLog(path, no_return=options.get("no_return") or DEFAULT_NO_RETURN,
                          on_bad_record=options.get("on_bad_record") or "raise")

@@ -6,6 +6,17 @@ row maps LiDAR to camera 0) and poses.txt (camera-0 poses, 3×4 rows; also found
 SemanticKITTI adds labels/NNNNNN.label (uint32; the lower 16 bits are the class) or a
 predictions/ folder of the same form, mapped to training ids by the label-map YAML's
 `learning_map`. Points whose training id is 0 (unlabelled) are left out of semantic scans.
+
+Scene flow, in D-BKI's layout (its semantickitti_util.h: get_one_scan and kitti2pclflow): the
+label folder (D-BKI's `input_label_prefix`, `predictions/`) holds NNNNNN.bin next to each
+NNNNNN.label, float32 vx vy vz for each point of velodyne/NNNNNN.bin, in the same order, in the
+LiDAR frame, in metres per scan interval. It is read when the label folder holds such .bin files
+(or when flow=True; flow=False leaves it unread), and then every scan must have its flow file,
+with exactly 3 float32 per point of its scan. The scans stay in the LiDAR frame with their pose,
+and so does the flow: the map rotates points and flow with the pose's rotation. (D-BKI itself moves
+its clouds with pcl::transformPointCloud, which transforms x y z only and leaves vx vy vz in the
+LiDAR frame; its code uses only the speed |v|, and its propagation step, where the direction would
+matter, never runs.)
 """
 from pathlib import Path
 
@@ -48,6 +59,24 @@ def read_label_map(path) -> np.ndarray:
     return table
 
 
+def read_flow_bin(path, count: int, scan_path) -> np.ndarray:
+    """(count, 3) float32 vx vy vz of a flow file (D-BKI's predictions/NNNNNN.bin) for the `count`
+    points of the scan at scan_path; a missing file, or one whose size is not 3 float32 per point, is
+    an error naming the file and both counts."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size != count * 12:
+            raise ScanError(f"flow file '{path}' holds {size / 12:g} flow vectors ({size} bytes) where scan "
+                            f"'{scan_path}' has {count} points: it needs 3 float32 (vx vy vz) per point")
+        return np.fromfile(path, dtype=np.float32).reshape(count, 3)
+    except FileNotFoundError:
+        raise ScanError(f"flow file '{path}' is missing: the folder holds flow files (D-BKI's layout), so "
+                        f"every scan needs one") from None
+    except OSError as exc:
+        raise ScanError(f"cannot read flow file '{path}': {exc.strerror or exc}") from None
+
+
 def read_velodyne_bin(path) -> np.ndarray:
     """(N, 3) float32 x y z of a KITTI velodyne .bin (float32 x y z intensity per point); a size
     that is not whole points (16 bytes each) is an error naming the file."""
@@ -67,9 +96,11 @@ class KittiSequence(ScanReader):
     """Scans of one KITTI odometry sequence, in the LiDAR frame with their LiDAR poses.
 
     labels: None (occupancy), "labels" or "predictions" (SemanticKITTI) with label_map YAML.
+    flow: scene flow from the label folder's NNNNNN.bin files (D-BKI's layout): None reads it when
+    that folder holds .bin files, True requires them, False leaves them unread.
     """
 
-    def __init__(self, folder, labels: str = None, label_map=None):
+    def __init__(self, folder, labels: str = None, label_map=None, flow: bool = None):
         self.folder = Path(folder)
         scans = self.folder / "velodyne"
         if not scans.is_dir():
@@ -95,6 +126,22 @@ class KittiSequence(ScanReader):
             self.label_table = read_label_map(label_map)
             if not (self.folder / labels).is_dir():
                 raise ScanError(f"SemanticKITTI sequence '{self.folder}' has no {labels}/ folder")
+        self.has_flow = self._flow_files(flow)
+
+    def _flow_files(self, flow) -> bool:
+        """Whether scans read flow files: as `flow` says, or (None) when the label folder holds .bin files."""
+        if flow is False:
+            return False
+        if self.labels is None:
+            if flow:
+                raise ScanError(f"KITTI sequence '{self.folder}': flow files are read from the label folder "
+                                f"(predictions/NNNNNN.bin, D-BKI's layout); name it (labels='predictions')")
+            return False
+        found = next((self.folder / self.labels).glob("*.bin"), None) is not None
+        if flow and not found:
+            raise ScanError(f"SemanticKITTI folder '{self.folder / self.labels}' holds no flow files "
+                            f"(NNNNNN.bin, 3 float32 vx vy vz per point)")
+        return found
 
     def origins(self, indices):
         """The sensor positions of those scans, from poses.txt."""
@@ -103,7 +150,9 @@ class KittiSequence(ScanReader):
     def __getitem__(self, index: int) -> Scan:
         path = self.files[index]
         points = read_velodyne_bin(path)
-        labels = None
+        labels = flow = None
+        if self.has_flow:
+            flow = read_flow_bin(self.folder / self.labels / (path.stem + ".bin"), len(points), path)
         if self.labels is not None:
             label_path = self.folder / self.labels / (path.stem + ".label")
             values = np.fromfile(label_path, dtype=np.uint32) if label_path.is_file() else None
@@ -115,5 +164,6 @@ class KittiSequence(ScanReader):
             labels = self.label_table[classes]
             keep = labels > 0
             points, labels = points[keep], labels[keep]
+            flow = flow[keep] if flow is not None else None
         return Scan(points=np.ascontiguousarray(points), pose=self.poses[index], labels=labels,
-                    timestamp=float(index), world_frame=False, source=str(path))
+                    timestamp=float(index), world_frame=False, source=str(path), flow=flow)

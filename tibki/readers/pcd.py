@@ -1,9 +1,13 @@
 """Folders of PCD files as the original BGKOctoMap data uses them.
 
 Points are in the world frame; the sensor pose is the VIEWPOINT header (tx ty tz qw qx qy qz).
-An optional per-point field `label` (integers ≥ 0) becomes the scan's labels. The file format
-itself (ascii, binary and binary_compressed) is read by pcd_file.
+An optional per-point field `label` (integers ≥ 0) becomes the scan's labels. Fields `vx vy vz`
+(D-BKI's Gazebo data: `x y z vx vy vz label`, its XYZFlowL point type) become the scan's flow, as the
+file holds it: metres per scan interval, in the frame of the points (the world); NaN flow is kept
+(the map leaves such points out and counts them). A file with only some of vx vy vz is an error.
+The file format itself (ascii, binary and binary_compressed) is read by pcd_file.
 """
+from functools import cached_property
 import re
 from pathlib import Path
 
@@ -11,9 +15,11 @@ import numpy as np
 
 from ..errors import ScanError
 from ..scan_input import file_coordinates
-from .pcd_file import read_pcd
+from .pcd_file import read_pcd, read_pcd_header
 from .poses import quaternion_matrix
 from .scan import Scan, ScanReader
+
+FLOW_FIELDS = ("vx", "vy", "vz")
 
 
 def natural_key(path: Path):
@@ -44,6 +50,11 @@ class PcdFolder(ScanReader):
     def __getitem__(self, index: int) -> Scan:
         return self.read(self.files[index])
 
+    @cached_property
+    def has_flow(self) -> bool:
+        """Whether the scans carry scene flow: the first file's header has fields vx vy vz."""
+        return any(f in read_pcd_header(self.files[0]).fields for f in FLOW_FIELDS)
+
     @staticmethod
     def read(path) -> Scan:
         """One PCD file as a world-frame Scan; a bad file raises ScanError naming it."""
@@ -55,7 +66,7 @@ class PcdFolder(ScanReader):
         points = file_coordinates(np.column_stack([_scalar_field(path, data, f) for f in "xyz"]))
         labels = _labels(path, _scalar_field(path, data, "label")) if "label" in header.fields else None
         return Scan(points=points, pose=quaternion_pose(header.viewpoint), labels=labels,
-                    world_frame=True, source=str(path))
+                    world_frame=True, source=str(path), flow=_flow(path, header.fields, data))
 
 
 def _scalar_field(path, data: np.ndarray, name: str) -> np.ndarray:
@@ -74,3 +85,16 @@ def _labels(path, values: np.ndarray) -> np.ndarray:
         raise ScanError(f"PCD file '{path}': field 'label' must hold integers ≥ 0, point {index} has "
                         f"{values[index]} ({int(bad.sum())} such points)")
     return values.astype(np.int64)
+
+
+def _flow(path, fields: list, data: np.ndarray):
+    """(N, 3) float32 flow from fields vx vy vz, None when the file has none of them; some but not
+    all of them is an error naming the file and the missing fields."""
+    present = [f for f in FLOW_FIELDS if f in fields]
+    if not present:
+        return None
+    if len(present) < len(FLOW_FIELDS):
+        missing = [f for f in FLOW_FIELDS if f not in present]
+        raise ScanError(f"PCD file '{path}' has flow field(s) {present} but lacks {missing}: scene flow needs "
+                        f"all of vx vy vz")
+    return np.column_stack([_scalar_field(path, data, f) for f in FLOW_FIELDS]).astype(np.float32)

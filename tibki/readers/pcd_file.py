@@ -6,6 +6,7 @@ than the header declares is read by its declared fields (with one InputWarning f
 the semantic BKI authors' published PCDs carry such an undeclared token on every line), a
 line with fewer is an error naming the line.
 """
+import re
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -146,12 +147,14 @@ def _ascii_data(raw: bytes, header: PcdHeader, path) -> np.ndarray:
     try:
         values = np.array(rows, dtype=np.float64).reshape(len(rows), width)
     except ValueError:
+        columns = [name for name, count in zip(header.fields, header.counts) for _ in range(count)]
         for number, tokens in zip(numbers, rows):
-            try:
-                np.array(tokens, dtype=np.float64)
-            except ValueError:
-                raise ScanError(f"PCD file '{path}' line {number}: a value is not a number: "
-                                f"{' '.join(tokens)!r}") from None
+            for name, token in zip(columns, tokens):
+                try:
+                    float(token)
+                except ValueError:
+                    raise ScanError(f"PCD file '{path}' line {number}: a value is not a number: field {name!r} "
+                                    f"holds {token!r} in {' '.join(tokens)!r}") from None
         raise
     data = np.empty(len(rows), dtype)
     column = 0
@@ -199,6 +202,23 @@ def _binary_data(raw: bytes, header: PcdHeader, path) -> np.ndarray:
                                    offset=offset).reshape((header.points, *field.shape))
         offset += size
     return data
+
+
+def read_pcd_header(path) -> PcdHeader:
+    """The header of a PCD file without reading its data (it is read in blocks up to the DATA line);
+    raises ScanError naming the file."""
+    path = Path(path)
+    raw = b""
+    try:
+        with open(path, "rb") as handle:
+            while True:
+                block = handle.read(1 << 16)
+                raw += block
+                if not block or re.search(rb"^\s*DATA[^\n]*\n", raw, re.M | re.I):
+                    break
+    except OSError as exc:
+        raise ScanError(f"cannot read PCD file '{path}': {exc.strerror or exc}") from None
+    return parse_header(raw, path)
 
 
 def read_pcd(path):

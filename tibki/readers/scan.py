@@ -90,6 +90,7 @@ class ScanReader:
 
     files: list = []
     dim: int = 3  # the dimension of its scans (a 2-D laser log says 2)
+    has_flow: bool = False  # whether its scans carry scene flow (Scan.flow), as a spatiotemporal map needs
 
     def __len__(self) -> int:
         return len(self.files)

@@ -8,16 +8,21 @@ from ..readers.poses import matrix_quaternion
 from ..scan_input import apply_pose
 
 
-def write_pcd(path, points, viewpoint, labels=None, encoding=None) -> None:
-    """One PCD file with x y z (and a uint32 label field) and a VIEWPOINT (tx ty tz qw qx qy qz)."""
+def write_pcd(path, points, viewpoint, labels=None, encoding=None, flow=None) -> None:
+    """One PCD file with x y z (then float32 vx vy vz with flow, and a uint32 label field with labels:
+    D-BKI's point layout) and a VIEWPOINT (tx ty tz qw qx qy qz)."""
     from pypcd4 import Encoding, PointCloud
 
-    points = np.asarray(points, np.float32)
-    if labels is None:
-        cloud = PointCloud.from_xyz_points(points)
-    else:
-        fields, types = ("x", "y", "z", "label"), (np.float32, np.float32, np.float32, np.uint32)
-        cloud = PointCloud.from_points([*points.T, np.asarray(labels, np.uint32)], fields, types)
+    columns, fields = [*np.asarray(points, np.float32).T], ["x", "y", "z"]
+    if flow is not None:
+        columns += [*np.asarray(flow, np.float32).T]
+        fields += ["vx", "vy", "vz"]
+    types = [np.float32] * len(fields)
+    if labels is not None:
+        columns.append(np.asarray(labels, np.uint32))
+        fields.append("label")
+        types.append(np.uint32)
+    cloud = PointCloud.from_points(columns, fields, types)
     cloud.metadata.viewpoint = tuple(float(v) for v in viewpoint)
     atomic_write(path, lambda handle: cloud.save(handle, encoding=encoding or Encoding.BINARY))
 
@@ -29,12 +34,16 @@ def viewpoint_of(pose) -> tuple:
 
 def write_pcd_folder(scans, folder) -> Path:
     """scan_1.pcd, scan_2.pcd … in the original BGKOctoMap layout: world-frame points, the pose
-    as VIEWPOINT, labels (when the scans have them) as a `label` field."""
+    as VIEWPOINT, labels (when the scans have them) as a `label` field, scene flow (when they have
+    it, rotated into the world with the points) as fields vx vy vz, as D-BKI's data has them."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     for i, scan in enumerate(scans, 1):
         points = scan.points if scan.world_frame else _to_world(scan.points, scan.pose)
-        write_pcd(folder / f"scan_{i}.pcd", points, viewpoint_of(scan.pose), scan.labels)
+        flow = scan.flow
+        if flow is not None and not scan.world_frame:
+            flow = np.asarray(flow, np.float64) @ np.asarray(scan.pose, np.float64)[:3, :3].T
+        write_pcd(folder / f"scan_{i}.pcd", points, viewpoint_of(scan.pose), scan.labels, flow=flow)
     return folder
 
 
