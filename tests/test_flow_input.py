@@ -104,8 +104,8 @@ def test_kitti_flow_files_are_read_in_the_lidar_frame_with_the_labels_filter(tmp
     folder, label_map, points, raw, flows, poses = dbki_sequence(tmp_path, rng)
     flows[1][3, 0] = np.nan
     (folder / "predictions" / "000001.bin").write_bytes(flows[1].tobytes())
-    reader = open_dataset(folder, labels="predictions", label_map=label_map)
-    assert isinstance(reader, KittiSequence) and reader.has_flow
+    reader = open_dataset(folder, label_map=label_map)  # only predictions/ there: read without naming it
+    assert isinstance(reader, KittiSequence) and reader.labels == "predictions" and reader.has_flow
     keep = raw[1] > 0
     scan = reader[1]
     assert not scan.world_frame

@@ -8,7 +8,7 @@ from pathlib import Path
 from ..errors import ScanError
 from .bag import RosBag
 from .carmen import DEFAULT_NO_RETURN, CarmenLog
-from .kitti import KittiSequence
+from .kitti import KittiSequence, default_label_folder
 from .pcd import PcdFolder
 from .point_folder import PointFolder
 from .scan import Scan
@@ -43,7 +43,8 @@ def detect_format(path) -> str:
 
 
 def open_dataset(path, fmt: str = None, **options):
-    """A reader for the dataset at path. Options: label_map, labels ("labels"/"predictions"), flow
+    """A reader for the dataset at path. Options: label_map, labels ("labels"/"predictions"; default
+    labels/, else predictions/ where only that exists, as in D-BKI's layout), flow
     (SemanticKITTI flow files: None when present, True, False),
     poses (PLY/NPY folders), cloud_topic / pose_topic (bags), no_return ("skip", "free",
     "free:R") and on_bad_record ("raise", "skip") (CARMEN logs)."""
@@ -55,8 +56,8 @@ def open_dataset(path, fmt: str = None, **options):
     if fmt == "kitti":
         return KittiSequence(path)
     if fmt == "semantickitti":
-        return KittiSequence(path, labels=options.get("labels") or "labels", label_map=options.get("label_map"),
-                             flow=options.get("flow"))
+        return KittiSequence(path, labels=options.get("labels") or default_label_folder(path),
+                             label_map=options.get("label_map"), flow=options.get("flow"))
     if fmt == "carmen":
         return CarmenLog(path, no_return=options.get("no_return") or DEFAULT_NO_RETURN,
                          on_bad_record=options.get("on_bad_record") or "raise")

@@ -92,6 +92,13 @@ def read_velodyne_bin(path) -> np.ndarray:
     return raw.reshape(-1, 4)[:, :3]
 
 
+def default_label_folder(folder) -> str:
+    """The label folder of a SemanticKITTI sequence when none is named: labels/, or predictions/ where
+    only that exists (D-BKI's layout, with its flow files)."""
+    folder = Path(folder)
+    return "predictions" if (folder / "predictions").is_dir() and not (folder / "labels").is_dir() else "labels"
+
+
 class KittiSequence(ScanReader):
     """Scans of one KITTI odometry sequence, in the LiDAR frame with their LiDAR poses.
 
