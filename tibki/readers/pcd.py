@@ -7,8 +7,8 @@ file holds it: metres per scan interval, in the frame of the points (the world);
 (the map leaves such points out and counts them). A file with only some of vx vy vz is an error.
 The file format itself (ascii, binary and binary_compressed) is read by pcd_file.
 """
-from functools import cached_property
 import re
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
