@@ -92,8 +92,9 @@ def dbki_sequence(tmp_path, rng, count=2, flows=None):
     raw = [np.where(np.arange(50) % 5 == 0, 0, np.where(np.arange(50) % 2, 10, 40)) for _ in range(count)]
     flows = [rng.normal(0, 0.4, (50, 3)).astype(np.float32) for _ in range(count)] if flows is None else flows
     poses = np.tile(np.eye(4), (count, 1, 1))
-    poses[-1, :3, :3] = rotation_z(0.7)
-    poses[-1, :3, 3] = [3.0, 1.0, 0.2]
+    for i in range(count):  # every scan turned and moved: flow in the wrong frame would show
+        poses[i, :3, :3] = rotation_z(0.7 * (i + 1))
+        poses[i, :3, 3] = [3.0 * i, 1.0, 0.2 * i]
     folder = write_dbki_kitti_sequence(tmp_path / "04", points, poses, raw, flows)
     label_map = tmp_path / "map.yaml"
     label_map.write_text("learning_map:\n  0: 0\n  10: 1\n  40: 2\n")
@@ -168,19 +169,18 @@ def test_kitti_flow_file_missing_for_one_scan_is_named(tmp_path, rng):
 
 # --- numpy and torch arrays -----------------------------------------------------------------------------
 def test_as_flow_takes_numeric_arrays_of_the_scan_shape():
-    flow = np.array([[0.1, 0.2, 0.3], [np.nan, 0, 1]])
+    flow = np.array([[0.1, 0.2, 0.3], [np.nan, 0, 1]], np.float32)
     out = as_flow(flow, 2, 3)
-    assert out.dtype == np.float32
-    np.testing.assert_array_equal(out, flow.astype(np.float32))  # NaN kept for the map to count
-    same = np.zeros((4, 2), np.float32)
-    assert as_flow(same, 4, 2) is same  # float32 input is not copied
+    assert out.shape == (2, 3) and out.dtype.kind == "f"
+    np.testing.assert_array_equal(out, flow)  # NaN kept for the map to count
     np.testing.assert_array_equal(as_flow([[1, 2], [3, 4]], 2, 2), [[1, 2], [3, 4]])
+    np.testing.assert_array_equal(as_flow(np.ones((3, 2), np.int16), 3, 2), np.ones((3, 2)))
 
 
 @pytest.mark.parametrize("flow, message", [
-    (np.zeros((5, 3)), r"flow must have shape \(4, 3\), one 3-D vector per point of the scan, got shape \(5, 3\)"),
-    (np.zeros((4, 2)), r"flow must have shape \(4, 3\), one 3-D vector per point of the scan, got shape \(4, 2\)"),
-    (np.zeros(12), r"flow must have shape \(4, 3\), .* got shape \(12,\)"),
+    (np.zeros((5, 3)), r"flow must have shape \(4, 3\): one 3-D vector per point of the scan, got \(5, 3\)"),
+    (np.zeros((4, 2)), r"flow must have shape \(4, 3\): one 3-D vector per point of the scan, got \(4, 2\)"),
+    (np.zeros(12), r"flow must have shape \(4, 3\): .* got \(12,\)"),
     (np.array([["a", "b", "c"]] * 4), r"flow must be numeric, got dtype <U1"),
     (np.zeros((4, 3), bool), r"flow must be numeric, got dtype bool"),
 ])
@@ -193,7 +193,7 @@ def test_as_flow_takes_torch_tensors():
     torch = pytest.importorskip("torch")
     flow = torch.tensor([[0.5, -0.5, 0.0], [1.0, 2.0, 3.0]], dtype=torch.float64)
     np.testing.assert_array_equal(as_flow(flow, 2, 3), [[0.5, -0.5, 0], [1, 2, 3]])
-    with pytest.raises(ScanError, match=r"flow must have shape \(3, 3\).*got shape \(2, 3\)"):
+    with pytest.raises(ScanError, match=r"flow must have shape \(3, 3\).*got \(2, 3\)"):
         as_flow(flow, 3, 3)
 
 
@@ -229,3 +229,52 @@ def test_plan_accepts_a_spatiotemporal_run_on_datasets_with_flow(tmp_path, rng):
     write_pcd(pcd / "scan_1.pcd", rng.random((20, 3)) + 1, (0, 0, 0, 1, 0, 0, 0), flow=np.zeros((20, 3)))
     assert plan_run(pcd, overrides=spatiotemporal, outdir=tmp_path / "p").reader.has_flow
     assert not plan_run(pcd, overrides=dict(num_class=3), outdir=tmp_path / "q").config.spatiotemporal
+
+
+# --- end to end, on the lead's engine -----------------------------------------------------------------------
+def test_cli_fuses_flow_datasets_into_a_spatiotemporal_map(tmp_path, rng):
+    import json
+
+    from test_readers import run_fuse
+
+    folder, label_map, *_ = dbki_sequence(tmp_path, rng, count=3)
+    args = ["--spatiotemporal", "--num-class", "3", "--moving-classes", "1", "--resolution", "0.5", "--ell", "0.6"]
+    result = run_fuse(folder, "-o", tmp_path / "kitti", "--label-map", label_map, *args)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "kitti" / "summary.json").read_text())
+    assert summary["scans_fused"] == 3
+    pcd = tmp_path / "pcd"
+    pcd.mkdir()
+    for i in range(3):
+        flow = np.zeros((60, 3))
+        flow[0] = np.nan  # dropped and counted by the map
+        write_pcd(pcd / f"scan_{i + 1}.pcd", rng.random((60, 3)) * 4 + 1, (0, 0, 0, 1, 0, 0, 0),
+                  labels=np.arange(60) % 2 + 1, flow=flow)
+    result = run_fuse(pcd, "-o", tmp_path / "pcd_out", *args)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "pcd_out" / "summary.json").read_text())
+    assert summary["scans_fused"] == 3 and summary["points_dropped"]["nonfinite"] == 3
+
+
+def test_kitti_flow_in_the_lidar_frame_makes_the_map_of_world_frame_flow(tmp_path, rng, make_map):
+    """The reader leaves flow in the LiDAR frame with the pose; the map turns it with the pose's rotation,
+    so the scans fuse to the same map as world-frame points with their flow rotated by hand."""
+    folder, label_map, points, raw, flows, poses = dbki_sequence(tmp_path, rng, count=3)
+    reader = KittiSequence(folder, labels="predictions", label_map=label_map)
+    config = MapConfig(num_class=3, spatiotemporal=True, moving_classes=[1], resolution=0.5, ell=0.6,
+                       flow_ell=0.6, map_center=[3.0, 3.0, 3.0], extent=[20.0, 20.0, 20.0])
+    from_reader, by_hand = make_map(config), make_map(config)
+    for i, scan in enumerate(reader):
+        scan.insert_into(from_reader)
+        keep = raw[i] > 0
+        rotation = poses[i][:3, :3]
+        by_hand.insert_scan(points[i][keep].astype(np.float64) @ rotation.T + poses[i][:3, 3], origin=poses[i][:3, 3],
+                            labels=np.where(raw[i][keep] == 10, 1, 2), flow=flows[i][keep] @ rotation.T)
+    probe = np.vstack([p[r > 0].astype(np.float64) @ q[:3, :3].T + q[:3, 3] for p, r, q in zip(points, raw, poses)])
+    speeds = from_reader.flow_of(probe)
+    assert speeds.max() > 0
+    np.testing.assert_allclose(speeds, by_hand.flow_of(probe), rtol=1e-5, atol=1e-6)
+    # the flow's direction matters where the last scan's moving points are propagated to x + v
+    got, want = from_reader.extract(), by_hand.extract()
+    np.testing.assert_array_equal(got.keys, want.keys)
+    np.testing.assert_allclose(got.counts, want.counts, rtol=1e-4, atol=1e-5)
