@@ -31,6 +31,14 @@ def test_pcd_vx_vy_vz_fields_are_the_scan_flow(tmp_path, rng, encoding):
     assert scan.labels.tolist() == labels.tolist()
 
 
+def test_a_static_map_fuses_scans_with_flow_without_it(tmp_path, rng, make_map):
+    write_pcd(tmp_path / "scan_1.pcd", rng.random((30, 3)) + 1, (0, 0, 0, 1, 0, 0, 0), labels=np.full(30, 1),
+              flow=np.ones((30, 3)))
+    scan = PcdFolder(tmp_path)[0]
+    assert "flow" not in scan.map_arguments(make_map(MapConfig(num_class=3)))
+    assert scan.insert_into(make_map(MapConfig(num_class=3))).points_in == 30
+
+
 def test_pcd_without_flow_fields_has_none(tmp_path, rng):
     write_pcd(tmp_path / "scan_1.pcd", rng.random((10, 3)) + 1, (0, 0, 0, 1, 0, 0, 0))
     folder = PcdFolder(tmp_path)
