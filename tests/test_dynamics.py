@@ -11,6 +11,10 @@ from conftest import assert_counts_close
 from tibki import MapConfig
 from tibki.errors import ConfigError, ScanError
 from tibki.oracle import OracleTemporalMap, matern32_np
+from tibki.readers import KittiSequence
+
+from dataset_writers import write_pcd
+from test_flow_input import dbki_sequence
 
 if __import__("os").environ.get("TIBKI_CHILD_SUITE") != "dynamics":
     pytest.skip("runs in a child process: tests/test_dynamics_runner.py", allow_module_level=True)
@@ -219,3 +223,52 @@ def test_a_saved_temporal_map_goes_on_as_if_never_saved(make_map, rng, tmp_path)
             kept.merge(loaded)
     finally:
         loaded.destroy()
+
+
+# --- flow input end to end (readers in test_flow_input.py) -----------------------------------------------------------------------
+def test_cli_fuses_flow_datasets_into_a_spatiotemporal_map(tmp_path, rng):
+    import json
+
+    from test_readers import run_fuse
+
+    folder, label_map, *_ = dbki_sequence(tmp_path, rng, count=3)
+    args = ["--spatiotemporal", "--num-class", "3", "--moving-classes", "1", "--resolution", "0.5", "--ell", "0.6"]
+    result = run_fuse(folder, "-o", tmp_path / "kitti", "--label-map", label_map, *args)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "kitti" / "summary.json").read_text())
+    assert summary["scans_fused"] == 3
+    pcd = tmp_path / "pcd"
+    pcd.mkdir()
+    for i in range(3):
+        flow = np.zeros((60, 3))
+        flow[0] = np.nan  # dropped and counted by the map
+        write_pcd(pcd / f"scan_{i + 1}.pcd", rng.random((60, 3)) * 4 + 1, (0, 0, 0, 1, 0, 0, 0),
+                  labels=np.arange(60) % 2 + 1, flow=flow)
+    result = run_fuse(pcd, "-o", tmp_path / "pcd_out", *args)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "pcd_out" / "summary.json").read_text())
+    assert summary["scans_fused"] == 3 and summary["points_dropped"]["nonfinite"] == 3
+
+
+def test_kitti_flow_in_the_lidar_frame_makes_the_map_of_world_frame_flow(tmp_path, rng, make_map):
+    """The reader leaves flow in the LiDAR frame with the pose; the map turns it with the pose's rotation,
+    so the scans fuse to the same map as world-frame points with their flow rotated by hand."""
+    folder, label_map, points, raw, flows, poses = dbki_sequence(tmp_path, rng, count=3)
+    reader = KittiSequence(folder, labels="predictions", label_map=label_map)
+    config = MapConfig(num_class=3, spatiotemporal=True, moving_classes=[1], resolution=0.5, ell=0.6,
+                       flow_ell=0.6, map_center=[3.0, 3.0, 3.0], extent=[20.0, 20.0, 20.0])
+    from_reader, by_hand = make_map(config), make_map(config)
+    for i, scan in enumerate(reader):
+        scan.insert_into(from_reader)
+        keep = raw[i] > 0
+        rotation = poses[i][:3, :3]
+        by_hand.insert_scan(points[i][keep].astype(np.float64) @ rotation.T + poses[i][:3, 3], origin=poses[i][:3, 3],
+                            labels=np.where(raw[i][keep] == 10, 1, 2), flow=flows[i][keep] @ rotation.T)
+    probe = np.vstack([p[r > 0].astype(np.float64) @ q[:3, :3].T + q[:3, 3] for p, r, q in zip(points, raw, poses)])
+    speeds = from_reader.flow_of(probe)
+    assert speeds.max() > 0
+    np.testing.assert_allclose(speeds, by_hand.flow_of(probe), rtol=1e-5, atol=1e-6)
+    # the flow's direction matters where the last scan's moving points are propagated to x + v
+    got, want = from_reader.extract(), by_hand.extract()
+    np.testing.assert_array_equal(got.keys, want.keys)
+    np.testing.assert_allclose(got.counts, want.counts, rtol=1e-4, atol=1e-5)
