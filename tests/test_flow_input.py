@@ -220,6 +220,19 @@ def test_spatiotemporal_fuse_of_a_dataset_without_flow_is_refused_before_fusing(
     assert not out.exists()  # refused before the run made anything
 
 
+def test_forgetting_per_second_on_a_dataset_without_times_is_refused_before_fusing(tmp_path, rng):
+    from test_readers import run_fuse
+
+    (tmp_path / "pcd").mkdir()
+    write_pcd(tmp_path / "pcd" / "scan_1.pcd", rng.random((20, 3)) + 1, (0, 0, 0, 1, 0, 0, 0))
+    out = tmp_path / "out"
+    result = run_fuse(tmp_path / "pcd", "-o", out, "--forget-half-life", "2", "--forget-unit", "seconds")
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "has no scan times in seconds" in lines[0] and "--forget-unit scans" in lines[0]
+    assert not out.exists()
+
+
 def test_plan_accepts_a_spatiotemporal_run_on_datasets_with_flow(tmp_path, rng):
     from tibki.errors import TibkiError
     from tibki.fusion import plan_run

@@ -115,6 +115,10 @@ def check_flow(config: MapConfig, reader, dataset, fmt: str) -> None:
     if config.spatiotemporal and not getattr(reader, "has_flow", False):
         raise TibkiError(f"'{dataset}' ({fmt}) carries no scene flow, which a spatiotemporal map needs for every "
                          f"point; flow comes from {FLOW_INPUTS}")
+    if config.forget_half_life > 0 and config.forget_unit == "seconds" and not reader.has_timestamps:
+        raise TibkiError(f"'{dataset}' ({fmt}) has no scan times in seconds, which forgetting per second needs "
+                         f"(--forget-unit seconds); use --forget-unit scans, or data with times (CARMEN logs, bags, "
+                         f"scan folders with a TUM poses file)")
 
 
 class FusionRun:

@@ -55,6 +55,8 @@ def cloud_to_numpy(msg, source: str):
 class RosBag(ScanReader):
     """Clouds of a ROS1 (.bag) or ROS2 (folder / .db3 / .mcap) bag with their poses."""
 
+    has_timestamps = True
+
     def __init__(self, path, cloud_topic: str = None, pose_topic: str = None, tf_child: str = None,
                  world_frame="auto"):
         from rosbags.highlevel import AnyReader

@@ -126,6 +126,8 @@ class CarmenLog(ScanReader):
     code, detected when None; on_bad_record: "raise" or "skip" (see the module docstring).
     """
 
+    has_timestamps = True
+
     dim = 2
 
     def __init__(self, path, no_return: str = DEFAULT_NO_RETURN, no_return_value: float = None,

@@ -91,6 +91,7 @@ class ScanReader:
     files: list = []
     dim: int = 3  # the dimension of its scans (a 2-D laser log says 2)
     has_flow: bool = False  # whether its scans carry scene flow (Scan.flow), as a spatiotemporal map needs
+    has_timestamps: bool = False  # whether Scan.timestamp is the scan's time in seconds (not its index)
 
     def __len__(self) -> int:
         return len(self.files)
