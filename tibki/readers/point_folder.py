@@ -27,7 +27,8 @@ class PointFolder(ScanReader):
         if not poses_path.is_file():
             raise ScanError(f"scan folder '{self.folder}' needs a poses file (poses.txt, KITTI or TUM layout)")
         self.poses, self.timestamps = read_poses(poses_path)
-        self.has_timestamps = self.timestamps is not None  # a TUM pose file has them        if len(self.poses) < len(self.files):
+        self.has_timestamps = self.timestamps is not None  # a TUM pose file has them
+        if len(self.poses) < len(self.files):
             raise ScanError(f"'{poses_path}' has {len(self.poses)} poses for {len(self.files)} scans")
 
     def __getitem__(self, index: int) -> Scan:
