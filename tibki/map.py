@@ -457,17 +457,23 @@ class BKIMap:
         if keys.ndim != 2 or keys.shape[1] != self.dim or counts.shape != (len(keys), self.num_class):
             raise ScanError(f"keys (M, {self.dim}) and counts (M, {self.num_class}) expected, got "
                             f"{keys.shape} and {counts.shape}")
-        local = keys.astype(np.int64) - self._origin_key
-        if not np.all(np.isfinite(counts)) or np.any(counts < 0):
+        if not len(keys):
+            return
+        # (reductions, not element-wise masks: a loaded map passes through here a chunk at a time)
+        # a NaN makes the minimum NaN, and an inf the float64 sum; float32 values cannot overflow it
+        if not counts.min() >= 0 or not np.isfinite(counts.sum(dtype=np.float64)):
             raise ScanError("counts must be finite and non-negative")
+        if keys.dtype == np.int32 and not self._origin_key.any():
+            local = keys  # world keys are local keys: no copy
+        else:
+            local = keys.astype(np.int64) - self._origin_key
         hi = self._key_lo + np.array(self._grid.shape)
-        if len(keys) and (np.any(local < self._key_lo) or np.any(local >= hi)):
+        if np.any(local.min(axis=0) < self._key_lo) or np.any(local.max(axis=0) >= hi):
             raise ExtentError(f"voxel keys outside this map's key range {self.key_lo.tolist()} … "
                               f"{(hi - 1 + self._origin_key).tolist()}")
         keys = np.ascontiguousarray(local, dtype=np.int32)
-        if len(keys):
-            self._reserve(lambda lo, leaf: unique_blocks((keys[np.any(counts != 0, axis=1)] - lo) // leaf))
-            scatter_kernels.add_voxel_counts(self._grid.field, self._grid.address, keys, counts, self._field_key_lo)
+        self._reserve(lambda lo, leaf: unique_blocks((keys[np.any(counts != 0, axis=1)] - lo) // leaf))
+        scatter_kernels.add_voxel_counts(self._grid.field, self._grid.address, keys, counts, self._field_key_lo)
 
     # --- files ----------------------------------------------------------------------
     def extract_counts(self):

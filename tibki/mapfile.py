@@ -144,23 +144,32 @@ def read_map_file(path, progress=None) -> dict:
 
 def _block_major(keys, leaf: int, offset) -> bool:
     """Whether rows are strictly increasing in block-major order: blocks (keys − offset) // leaf
-    lexicographically, then the voxel within its block row-major (no key twice)."""
+    lexicographically, then the voxel within its block row-major (no key twice).
+
+    Each row becomes one int64, (block index per axis, then the voxel within the block) packed in
+    that order, and the check is that these increase; a chunk of rows at a time, so that the int64
+    temporaries stay small."""
     keys = np.asarray(keys)
-    if len(keys) < 2:
-        return True
-    local = keys.astype(np.int64) - np.asarray(offset, np.int64)
-    if local.min() < 0 or not fits(local // leaf, bias=0):
-        return False
     leaf, dim = int(leaf), keys.shape[1]
-    step = 1 << 20  # a chunk at a time: the int64 temporaries stay small
-    for start in range(0, len(keys), step):
-        part = local[max(start - 1, 0):start + step]  # one row of overlap with the chunk before
-        within = np.zeros(len(part), np.int64)
+    if leaf < 1 or leaf & (leaf - 1):
+        return False
+    shift = leaf.bit_length() - 1  # leaf blocks are powers of two: shifts and masks, no division
+    block_bits = (63 - dim * shift) // dim
+    offset = np.asarray(offset, np.int64)
+    step = 1 << 18
+    for start in range(0, max(len(keys) - 1, 0), step):
+        local = keys[start:start + step + 1].astype(np.int64)  # one row of overlap with the next chunk
+        local -= offset
+        if local.min() < 0 or int(local.max()) >> shift >= 1 << block_bits:
+            return False
+        code = local[:, 0] >> shift
+        for a in range(1, dim):
+            code <<= block_bits
+            code |= local[:, a] >> shift
         for a in range(dim):
-            within = within * leaf + part[:, a] % leaf
-        block = pack_keys(part // leaf, bias=0)
-        later = (block[1:] > block[:-1]) | ((block[1:] == block[:-1]) & (within[1:] > within[:-1]))
-        if not later.all():
+            code <<= shift
+            code |= local[:, a] & (leaf - 1)
+        if not (code[1:] > code[:-1]).all():
             return False
     return True
 
