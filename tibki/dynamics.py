@@ -4,9 +4,9 @@ Per scan, in this order (BKIMap.insert_scan):
 1. predict(time): forgetting scales every count by 2^(−Δ / forget_half_life) (Δ = one scan, or the
    seconds since the last scan); the flow model decays α_k by exp(−f_k²) wherever f_k > 0;
 2. the scan's training points are scattered, with (propagate) the last scan's moving points at x + v;
-3. after_update(training): the moving points' speeds are smoothed into the flow grid (Matérn-3/2
+3. update_flow(training): the moving points' speeds are smoothed into the flow grid (Matérn-3/2
    within flow_reach), each voxel's flow becomes γ·v̄ + (1 − γ)·f, and this scan's moving points,
-   moved by their flow, wait for the next scan; clamping caps each voxel's mass at max_mass.
+   moved by their flow, wait for the next scan; then clamp() caps each voxel's mass at max_mass.
 
 Where this departs from D-BKI's code (src/mapping/bkioctomap.cpp, bki.h, bkioctree_node.cpp) and why:
 - the flow kernel sums over every moving point within flow_reach, not over a block and its face
@@ -64,18 +64,18 @@ class TemporalModel:
 
     # --- the prediction step -----------------------------------------------------------
     def forget_factor(self, time) -> float:
-        """The factor forgetting scales the counts by before this scan (1 when forgetting is off)."""
+        """The factor forgetting scales the counts by before this scan (1 when forgetting is off);
+        ScanError for a time that is not finite, missing where needed, or before the last scan's."""
         cfg = self.config
-        if cfg.forget_unit == "seconds" or time is not None:
-            if time is not None and not np.isfinite(time):
-                raise ScanError(f"time must be a finite number of seconds, got {time}")
-            if cfg.forget_unit == "seconds" and cfg.forget_half_life > 0 and time is None:
-                raise ScanError("this map forgets per second (forget_unit 'seconds'): give insert_scan(..., time=) "
-                                "in seconds")
+        if time is not None and not np.isfinite(time):
+            raise ScanError(f"time must be a finite number of seconds, got {time}")
         if cfg.forget_half_life <= 0:
             return 1.0
         if cfg.forget_unit == "scans":
             return 0.5 ** (1.0 / cfg.forget_half_life)
+        if time is None:
+            raise ScanError("this map forgets per second (forget_unit 'seconds'): give insert_scan(..., time=) in "
+                            "seconds")
         if self.last_time is None:
             return 1.0
         elapsed = float(time) - self.last_time
