@@ -6,7 +6,7 @@ S_k = Σ σf·m(d)·|v| over the scan's moving points of class k near the voxel 
 - predict_by_flow: α_k ← exp(−f_k²)·α_k where f_k > 0 (the prediction step);
 - update_flow: f_k ← γ·v̄_k + (1 − γ)·f_k with v̄_k = S_k / n_k for moving classes, and for the
   others the free-space speed when free space is moving (else 0); then S, n ← 0.
-Forgetting and clamping act on the counts alone: scale_counts, clamp_mass.
+Forgetting and clamping act on the counts alone: temper_counts.
 All iterate over the blocks of one grid slot (axis-0 index in [lo, hi)), as kernels/extract.py does.
 """
 import taichi as ti
@@ -84,23 +84,10 @@ def read_flow(flow: ti.template(), flow_address: ti.template(), keys: ti.types.n
 
 
 @ti.kernel
-def scale_counts(counts: ti.template(), blocks: ti.template(), leaf: ti.template(), lo: ti.i32, hi: ti.i32,
-                 factor: ti.f32):
-    """Every count of the slot times factor (forgetting: observed mass decays towards the prior)."""
-    dim = ti.static(len(counts.shape) - 1)
-    num_class = ti.static(counts.shape[len(counts.shape) - 1])
-    for B in ti.grouped(blocks):
-        if _in_slot(B, leaf, lo, hi):
-            for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
-                J = _block_voxel(B, v, leaf)
-                for k in range(num_class):
-                    counts[channel_index(J, k)] *= factor
-
-
-@ti.kernel
-def clamp_mass(counts: ti.template(), blocks: ti.template(), leaf: ti.template(), lo: ti.i32, hi: ti.i32,
-               max_mass: ti.f32):
-    """Scale each voxel's counts so that their sum is at most max_mass (OctoMap-style clamping)."""
+def temper_counts(counts: ti.template(), blocks: ti.template(), leaf: ti.template(), lo: ti.i32, hi: ti.i32,
+                  factor: ti.f32, max_mass: ti.f32):
+    """Every voxel of the slot: counts times factor (forgetting: observed mass decays towards the prior),
+    then, when max_mass > 0, scaled down so that their sum is at most max_mass (OctoMap-style clamping)."""
     dim = ti.static(len(counts.shape) - 1)
     num_class = ti.static(counts.shape[len(counts.shape) - 1])
     for B in ti.grouped(blocks):
@@ -110,7 +97,9 @@ def clamp_mass(counts: ti.template(), blocks: ti.template(), leaf: ti.template()
                 total = 0.0
                 for k in range(num_class):
                     total += counts[channel_index(J, k)]
-                if total > max_mass:
+                scale = factor
+                if max_mass > 0.0 and total * factor > max_mass:
                     scale = max_mass / total
+                if scale != 1.0:
                     for k in range(num_class):
                         counts[channel_index(J, k)] *= scale

@@ -91,7 +91,8 @@ class TemporalModel:
             self.last_time = float(time)
         g = counts_grid
         if factor < 1.0:
-            dynamics_kernels.scale_counts(g.field, g.blocks, g.leaf, g.index_lo, g.index_hi, np.float32(factor))
+            dynamics_kernels.temper_counts(g.field, g.blocks, g.leaf, g.index_lo, g.index_hi, np.float32(factor),
+                                           np.float32(0.0))
         f = self.flow_grid
         if f is not None:
             dynamics_kernels.predict_by_flow(g.field, g.address, counts_key_lo, f.field, f.address, f.blocks, f.leaf,
@@ -143,8 +144,8 @@ class TemporalModel:
         """OctoMap-style clamping of each voxel's observed mass, when max_mass is set."""
         if self.config.max_mass > 0:
             g = counts_grid
-            dynamics_kernels.clamp_mass(g.field, g.blocks, g.leaf, g.index_lo, g.index_hi,
-                                        np.float32(self.config.max_mass))
+            dynamics_kernels.temper_counts(g.field, g.blocks, g.leaf, g.index_lo, g.index_hi, np.float32(1.0),
+                                           np.float32(self.config.max_mass))
 
     def take_pending(self):
         """The last scan's moving points at x + v (points, labels), or None; they are used once."""
