@@ -18,10 +18,21 @@ class DatasetSpec:
     options: dict = field(default_factory=dict)
 
     def open(self):
-        """The reader."""
+        """The reader, opened once per worker process and kept for the worker's next tasks (a CARMEN
+        log or a bag is parsed whole when opened: once per chunk would cost more than fusing it)."""
         from ..readers import open_dataset
 
-        return open_dataset(self.path, self.fmt, **self.options)
+        import os
+
+        stat = os.stat(self.path)  # a file rewritten since (a long-lived cluster) is opened anew
+        key = (self.path, self.fmt, repr(sorted(self.options.items())), stat.st_mtime_ns, stat.st_size)
+        if key not in _OPEN_READERS:
+            _OPEN_READERS.clear()  # one dataset at a time: a worker serves one run
+            _OPEN_READERS[key] = open_dataset(self.path, self.fmt, **self.options)
+        return _OPEN_READERS[key]
+
+
+_OPEN_READERS = {}  # this worker's reader, by DatasetSpec
 
 
 def ensure_taichi(arch: str = "cpu", threads: int = 0) -> None:
