@@ -24,8 +24,12 @@ class DatasetSpec:
 
         import os
 
-        stat = os.stat(self.path)  # a file rewritten since (a long-lived cluster) is opened anew
-        key = (self.path, self.fmt, repr(sorted(self.options.items())), stat.st_mtime_ns, stat.st_size)
+        try:  # a file rewritten since (a long-lived cluster) is opened anew
+            stat = os.stat(self.path)
+            version = (stat.st_mtime_ns, stat.st_size)
+        except OSError:
+            version = None  # open_dataset says what is wrong with the path
+        key = (self.path, self.fmt, repr(sorted(self.options.items())), version)
         if key not in _OPEN_READERS:
             _OPEN_READERS.clear()  # one dataset at a time: a worker serves one run
             _OPEN_READERS[key] = open_dataset(self.path, self.fmt, **self.options)
