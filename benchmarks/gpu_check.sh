@@ -16,7 +16,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT
 python3 -c "import taichi as ti; ti.init(arch=ti.cuda); print('taichi cuda ok')" 2>&1 | tail -2 | tee -a "$OUT/gpu.txt"
 ENGINE_TESTS="tests/test_sparse_kernel.py tests/test_scatter_oracle.py tests/test_inference.py tests/test_properties.py
  tests/test_lifecycle.py tests/test_training.py tests/test_bad_input.py tests/test_mapfile.py tests/test_embedding.py
- tests/test_hashed.py tests/test_far_away.py tests/test_many_class_layout.py"
+ tests/test_hashed.py tests/test_far_away.py tests/test_many_class_layout.py tests/test_dynamics_runner.py"
 # -P: not the repository root on sys.path (its tibki/ lacks kernels/; the copy in /tmp/site is the package)
 timeout 150 python3 -P -m pytest --arch cuda -q -p no:cacheprovider $ENGINE_TESTS 2>&1 | tee "$OUT/pytest_cuda.log" | tail -15
 timeout 70 python3 benchmarks/bench_insert.py --arch cuda --json "$OUT/bench_insert_cuda.json" 2>&1 | grep -v '^\[Taichi\]'
