@@ -4,12 +4,23 @@
     lidar = tibki.sim.Lidar(beams=32, azimuths=1024)
     scans = tibki.sim.simulate(world, lidar, tibki.sim.loop_trajectory(world, 10))   # Scan records
 
+A world that moves: `tibki.sim.street()` is a DynamicWorld (movers on known paths); its scans
+carry the exact scene flow of every point (Scan.flow) and `world.at(t)` is the World at time t.
+
+    world = tibki.sim.street(scan_period=0.2)
+    scans = tibki.sim.simulate(world, lidar, world.sensor_poses(20))
+
 Casting rays needs Taichi initialised by the host (tibki.init() or ti.init); nothing here needs open3d.
 """
 from .lidar import Lidar, simulate, simulate_scan
+from .moving import (CAR, DYNAMIC_CLASS_NAMES, DYNAMIC_NUM_CLASSES, MOVING_CLASSES, PEDESTRIAN, DynamicWorld, Mover,
+                     Waypoints, straight)
+from .traffic import DYNAMIC_WORLDS, street
 from .trajectory import loop_trajectory, station_poses
 from .world import CLASS_NAMES, NUM_CLASSES, Primitive, World, make_world, WORLDS
 from .writers import write_kitti, write_pcd_folder
 
 __all__ = ["Lidar", "simulate", "simulate_scan", "loop_trajectory", "station_poses", "CLASS_NAMES",
-           "NUM_CLASSES", "Primitive", "World", "make_world", "WORLDS", "write_kitti", "write_pcd_folder"]
+           "NUM_CLASSES", "Primitive", "World", "make_world", "WORLDS", "write_kitti", "write_pcd_folder", "CAR",
+           "PEDESTRIAN", "DYNAMIC_CLASS_NAMES", "DYNAMIC_NUM_CLASSES", "MOVING_CLASSES", "DynamicWorld", "Mover",
+           "Waypoints", "straight", "DYNAMIC_WORLDS", "street"]

@@ -11,6 +11,7 @@ import numpy as np
 from ..errors import TibkiError
 from ..readers.scan import Scan
 from ..synthetic import lidar_directions
+from .moving import DynamicWorld
 from .world import NUM_CLASSES
 
 
@@ -52,12 +53,22 @@ class Lidar:
 
 def simulate_scan(world, lidar: Lidar, pose, rng=None, index: int = 0) -> Scan:
     """One scan from the 4×4 sensor-to-world pose: world-frame hits, their labels, and (when the
-    lidar reports them) the ends of beams without a return."""
+    lidar reports them) the ends of beams without a return.
+
+    A DynamicWorld is cast as it is at the scan's time (index · scan_period), and each point gets
+    its exact scene flow in Scan.flow: the displacement of its surface point until the next scan
+    (metres per scan interval, 0 on the static scene). A static World's scans have no flow.
+    """
     rng = rng if rng is not None else np.random.default_rng(index)
     pose = np.asarray(pose, np.float64)
     directions = lidar.directions() @ pose[:3, :3].T
     origin = pose[:3, 3]
-    distance, labels = world.raycast(origin, directions)
+    moving = isinstance(world, DynamicWorld)
+    time = world.scan_time(index) if moving else 0.1 * index
+    scene = world.at(time) if moving else world
+    distance, which = scene.cast(origin, directions)
+    labels = np.zeros(len(which), np.int32)
+    labels[which >= 0] = scene.labels[which[which >= 0]]
     if lidar.range_noise > 0:
         distance = distance + rng.normal(0.0, lidar.range_noise, len(distance))
     returned = np.isfinite(distance) & (distance > 0) & (distance < lidar.max_range)
@@ -65,18 +76,23 @@ def simulate_scan(world, lidar: Lidar, pose, rng=None, index: int = 0) -> Scan:
         returned &= rng.uniform(size=len(distance)) >= lidar.dropout
     labels = labels[returned]
     if lidar.label_confusion > 0:
+        classes = world.num_classes if moving else NUM_CLASSES
         confused = rng.uniform(size=len(labels)) < lidar.label_confusion
-        shift = rng.integers(1, NUM_CLASSES - 1, int(confused.sum()))  # another surface class 1 … K−1
-        labels[confused] = (labels[confused] - 1 + shift) % (NUM_CLASSES - 1) + 1
+        shift = rng.integers(1, classes - 1, int(confused.sum()))  # another surface class 1 … K−1
+        labels[confused] = (labels[confused] - 1 + shift) % (classes - 1) + 1
     points = origin + directions[returned] * distance[returned, None]
     free_beams = None
     if lidar.report_no_return:
         free_beams = (origin + directions[~returned] * lidar.max_range).astype(np.float32)
-    return Scan(points=points.astype(np.float32), pose=pose, labels=labels.astype(np.int64), timestamp=0.1 * index,
-                world_frame=True, source=f"{world.name}:{world.seed} scan {index}", free_beams=free_beams)
+    flow = None
+    if moving:
+        flow = world.flow_of(which[returned], time, world.scan_time(index + 1)).astype(np.float32)
+    return Scan(points=points.astype(np.float32), pose=pose, labels=labels.astype(np.int64), timestamp=time,
+                world_frame=True, source=f"{world.name}:{world.seed} scan {index}", free_beams=free_beams, flow=flow)
 
 
 def simulate(world, lidar: Lidar, poses, seed: int = 0) -> list:
-    """Scans from every pose of a trajectory; reproducible from the seed."""
+    """Scans from every pose of a trajectory (scan i at pose i, and for a DynamicWorld at its
+    time i · scan_period); reproducible from the seed."""
     rng = np.random.default_rng(seed)
     return [simulate_scan(world, lidar, pose, rng, i) for i, pose in enumerate(poses)]

@@ -128,14 +128,19 @@ class World:
             nearest[closer], nearest_abs[closer] = i, np.abs(distance[closer])
         return union, nearest
 
+    def cast(self, origins, directions):
+        """Distance to the first surface along each ray (inf when none) and the index of its
+        primitive (−1 when none). Exact (tibki.sim.raycast, a Taichi kernel)."""
+        if self._packed is None:
+            self._packed = pack_primitives(self.primitives)
+        return cast_rays(self._packed, origins, directions)
+
     def raycast(self, origins, directions):
         """Distance to the first surface along each ray (inf when none) and that surface's class (0 when none).
 
         Exact: rays meet the primitives' analytic surfaces (tibki.sim.raycast, a Taichi kernel).
         """
-        if self._packed is None:
-            self._packed = pack_primitives(self.primitives)
-        distance, which = cast_rays(self._packed, origins, directions)
+        distance, which = self.cast(origins, directions)
         labels = np.zeros(len(which), np.int32)
         labels[which >= 0] = self.labels[which[which >= 0]]
         return distance, labels
