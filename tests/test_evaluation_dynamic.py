@@ -9,7 +9,7 @@ from tibki.evaluation.dynamic import (ghost_voxels, ghosts_removed, motion_truth
                                       score_dynamic)
 from tibki.evaluation.metrics import FREE, OCCUPIED, UNKNOWN
 from tibki.sim import CAR, DynamicWorld, Mover, Primitive, World, straight
-from tibki.sim.world import GROUND
+from tibki.sim.world import GROUND, WALL
 
 O, F, U = OCCUPIED, FREE, UNKNOWN
 
@@ -95,3 +95,49 @@ def test_score_dynamic_by_hand(moving_cube):
     # the static scene: E free, F occupied, both right in both maps
     assert static["static_auc"] == moving["static_auc"] == 1.0
     assert static["static_iou"] == moving["static_iou"] == 1.0
+    assert math.isnan(static["static_miou"])  # occupancy maps have no classes
+
+
+def test_score_dynamic_counts_only_the_moving_voxels_seen_now_and_the_static_classes(moving_cube):
+    def semantic(occupied, classes, free):
+        keys = np.array([VOXELS[v] for v in occupied + free])
+        state = np.r_[np.full(len(occupied), O), np.full(len(free), F)].astype(np.int8)
+        return Scored(keys, np.where(state == O, 0.9, 0.1), state, np.r_[classes, np.zeros(len(free))].astype(np.int32),
+                      num_class=9)
+
+    maps = {"right": semantic(["A", "B", "F"], [CAR, CAR, GROUND], ["E"]),
+            "wrong": semantic(["B", "F"], [CAR, WALL], ["A", "E"])}
+    seen = [(3.6, 0.1, 1.1)]   # one point of the last scan, in voxel B
+    results = score_dynamic(maps, moving_cube, 0.25, [0.0, 1.0], baseline="right", seen_now=seen)
+    assert results["voxels"]["moving_now"] == 1 and results["static_classes"] == [GROUND]
+    right, wrong = results["right"], results["wrong"]
+    # moving now: B only (C is not seen); "right" has the ghost A
+    assert (right["moving_tp"], right["moving_fp"], right["moving_fn"]) == (1, 1, 0) and right["moving_iou"] == 0.5
+    assert wrong["moving_iou"] == 1.0 and wrong["ghosts_removed"] == 1.0
+    # static classes: ground only; F called ground (IoU 1) or wall (ground IoU 0; wall is no static class here)
+    assert right["static_miou"] == 1.0 and wrong["static_miou"] == 0.0
+    assert right["static_iou"] == wrong["static_iou"] == 1.0   # occupancy alone is right in both
+
+
+def test_motion_truth_equals_the_truth_of_the_world_at_t_and_brute_force_regions():
+    """On the street: the culled computation against world_truth of world.at(t) and the movers' exact
+    distances at every centre and scan time."""
+    from tibki.evaluation import world_truth
+    from tibki.sim import street
+
+    world = street(0, scan_period=0.5)
+    rng = np.random.default_rng(7)
+    keys = np.column_stack([rng.integers(-200, 200, 40000), rng.integers(-90, 90, 40000), rng.integers(-3, 25, 40000)])
+    times = [0.0, 0.5, 1.0, 1.5, 2.0]
+    motion = motion_truth(world, keys, 0.1, times)
+    at_t = world_truth(world.at(2.0), keys, 0.1)
+    np.testing.assert_array_equal(motion.truth.state, at_t.state)
+    np.testing.assert_array_equal(motion.truth.label, at_t.label)
+    centers = (keys + 0.5) * 0.1
+    distances = np.array([world.movers_at(t).sdf(centers)[0] for t in times])
+    static_free = world.static.sdf(centers)[0] > 0.1
+    band = np.sqrt(3) / 2 * 0.1
+    np.testing.assert_array_equal(motion.swept, (distances <= band).any(axis=0) & static_free)
+    np.testing.assert_array_equal(motion.moving_now, (np.abs(distances[-1]) <= band) & static_free)
+    np.testing.assert_array_equal(motion.static, ~(distances <= 0.1).any(axis=0))
+    assert motion.swept.sum() > 100 and motion.moving_now.sum() > 20 and motion.swept_free.sum() > 50

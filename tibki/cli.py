@@ -279,15 +279,21 @@ def query(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tile
 @command()
 def demo(outdir: Path = typer.Option(Path("results/demo"), "-o", "--outdir"),
          size: str = typer.Option("full", help="full (about a minute on 2 cores) or tiny"),
-         world: str = typer.Option("default", help="yard (default), warehouse or forest"),
+         world: str = typer.Option("default", help="yard (default), warehouse or forest; or dynamic: a street "
+                                                    "with traffic, static BKI against D-BKI, forgetting and "
+                                                    "OctoMap"),
          seed: int = typer.Option(0), octomap: bool = typer.Option(True, help="run the OctoMap baseline"),
          threads: int = typer.Option(0, help="CPU threads (0: all)"),
          arch: str = typer.Option("cpu", help=ARCH_HELP)) -> None:
-    """Simulate a drive through a procedural world, fuse it with tibki and its baselines, and score the maps."""
-    from tibki.demo import SIZES, run_demo
+    """Simulate a drive through a procedural world, fuse it with tibki and its baselines, and score the maps
+    (--world dynamic: a street with moving cars and pedestrians, scored on ghosts and moving objects too)."""
+    from tibki.demo import DYNAMIC_WORLD, SIZES, run_demo
+    from tibki.sim import WORLDS
 
     if size not in SIZES:
         _fail(f"--size must be one of {sorted(SIZES)}, got {size!r}")
+    if world not in WORLDS and world != DYNAMIC_WORLD:
+        _fail(f"unknown world {world!r}; choose one of {sorted([*WORLDS, DYNAMIC_WORLD])}")
     _start_taichi(arch, threads)
     run_demo(outdir, size=size, world_name=world, seed=seed, octomap=octomap, echo=typer.echo)
 

@@ -32,6 +32,13 @@ def scored_bki(bki_map) -> Scored:
                   table.label.astype(np.int32), bki_map.num_class, table.var.astype(np.float64))
 
 
+def union_of(packed_arrays) -> np.ndarray:
+    """Sorted distinct values of the int64 arrays together (np.unique, by sorting: numpy 2.4's
+    np.unique of int64 hashes and is 100× slower on millions of keys)."""
+    values = np.sort(np.concatenate(list(packed_arrays)))
+    return values[np.r_[True, values[1:] != values[:-1]]] if len(values) else values
+
+
 def on_keys(scored: Scored, own_packed, packed_keys):
     """(prob, state, label, found) of the map at the given packed keys (own_packed: its own keys,
     packed); voxels it lacks get prob 0.5, UNKNOWN, class 0 and found False."""
@@ -54,7 +61,7 @@ def compare_maps(maps: dict, truth_of, roc_points: int = 200) -> dict:
     the voxels every map observed: accuracy where all have evidence, apart from coverage.
     """
     packed = {name: pack_keys(s.keys) for name, s in maps.items()}
-    union = np.unique(np.concatenate(list(packed.values())))
+    union = union_of(packed.values())
     truth = truth_of(unpack_keys(union))
     scored = truth.scored
     union, truth_state, truth_label = union[scored], truth.state[scored], truth.label[scored]

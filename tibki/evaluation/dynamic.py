@@ -17,18 +17,21 @@ occupied in it):
   an earlier scan time); ghosts_removed: the share of the baseline map's ghost voxels that a map
   does not call OCCUPIED;
 - moving IoU: TP / (TP + FP + FN) with TP the moving-now voxels the map calls OCCUPIED, FN those
-  it does not, FP its ghost voxels (the swept voxels free at t that it calls OCCUPIED);
-- the static scene: compare_maps (AUC, precision/recall, mIoU…) on the static voxels, and the
-  occupied IoU there (OCCUPIED in the map against OCCUPIED in the truth).
+  it does not, FP its ghost voxels (the swept voxels free at t that it calls OCCUPIED); the demo
+  counts only the moving-now voxels that hold a point of the last scan (what the sensor sees of
+  the moving objects at t);
+- the static scene: compare_maps (AUC, precision/recall, class IoU…) on the static voxels, the
+  occupied IoU there (OCCUPIED in the map against OCCUPIED in the truth), and the mean class IoU
+  over the classes the static scene's occupied truth holds.
 """
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..kernels.keys import pack_keys, unpack_keys
-from .compare import compare_maps, on_keys
+from .compare import compare_maps, on_keys, union_of
 from .metrics import FREE, OCCUPIED, _ratio
-from .truth import NO_TRUTH, VoxelTruth, world_truth
+from .truth import NO_TRUTH, VoxelTruth, truth_of_distances
 
 
 @dataclass
@@ -54,20 +57,35 @@ class MotionTruth:
 
 def motion_truth(world, keys, resolution: float, times) -> MotionTruth:
     """MotionTruth of the voxels with integer keys (M, 3) of a DynamicWorld, at the last of the
-    scan times `times` (s), the regions swept over all of them."""
+    scan times `times` (s), the regions swept over all of them.
+
+    The truth at t is world_truth of world.at(t), computed from the static scene's distances and
+    the movers' (each mover only at the centres within its reach: a box about its path, widened
+    by its bounding radius and one voxel; every centre outside is farther than one voxel from it,
+    where no voxel's truth or region depends on it).
+    """
     keys = np.asarray(keys)
     times = [float(t) for t in times]
-    truth = world_truth(world.at(times[-1]), keys, resolution)
     centers = (keys + 0.5) * resolution
     band = np.sqrt(3) / 2 * resolution
+    static_sdf, static_nearest = world.static.sdf(centers)
     touched, near = np.zeros(len(keys), bool), np.zeros(len(keys), bool)
-    for t in times:
-        distance, _ = world.movers_at(t).sdf(centers)
-        touched |= distance <= band
-        near |= distance <= resolution
-    now, _ = world.movers_at(times[-1]).sdf(centers)
-    static_free = world.static.sdf(centers)[0] > resolution
-    return MotionTruth(truth, touched & static_free, (np.abs(now) <= band) & static_free, ~near)
+    now_sdf, now_label = np.full(len(keys), np.inf), np.zeros(len(keys), np.int32)
+    for mover in world.movers:
+        path = np.array([mover.path.at(t) for t in times])
+        reach = mover.primitive.bounding_radius() + resolution
+        pick = np.flatnonzero(np.all((centers >= path.min(axis=0) - reach) & (centers <= path.max(axis=0) + reach),
+                                     axis=1))
+        for t in times:
+            distance = mover.at(t).sdf(centers[pick])
+            touched[pick] |= distance <= band
+            near[pick] |= distance <= resolution
+        closer = np.abs(distance) < np.abs(now_sdf[pick])  # distance: at t = times[-1]; first mover wins ties
+        now_sdf[pick[closer]], now_label[pick[closer]] = distance[closer], mover.primitive.label
+    nearest_label = np.where(np.abs(static_sdf) <= np.abs(now_sdf), world.static.labels[static_nearest], now_label)
+    truth = truth_of_distances(np.minimum(static_sdf, now_sdf), nearest_label, resolution)
+    static_free = static_sdf > resolution
+    return MotionTruth(truth, touched & static_free, (np.abs(now_sdf) <= band) & static_free, ~near)
 
 
 def ghost_voxels(state, truth_state, swept) -> np.ndarray:
@@ -100,38 +118,54 @@ def occupied_iou(state, truth_state) -> float:
     return _ratio(tp, tp + np.sum(occupied & (truth_state == FREE)) + np.sum(~occupied & truth_occupied))
 
 
-def score_dynamic(maps: dict, world, resolution: float, times, baseline: str) -> dict:
+def score_dynamic(maps: dict, world, resolution: float, times, baseline: str, seen_now=None) -> dict:
     """Every metric of the module's docstring for maps (name → Scored) of a DynamicWorld at the last
-    of the scan times; ghosts_removed against the map named `baseline`.
+    of the scan times; ghosts_removed against the map named `baseline`. seen_now: the last scan's
+    world-frame points; when given, the moving-now voxels are only those holding one of them (the
+    part of the moving objects the sensor sees at t: no map can know the rest).
 
     Returns {"voxels": counts, "time": t, "static_scene": compare_maps on the static voxels, name: {ghosts,
-    ghosts_removed, moving_iou (and its TP, FP, FN), static_auc, static_iou, static_miou}}.
+    ghosts_removed, moving_iou (and its TP, FP, FN), static_auc, static_iou, static_miou}}; static_miou
+    is the mean class IoU over the classes of the static scene's occupied truth (NaN for occupancy maps).
     """
     packed = {name: pack_keys(s.keys) for name, s in maps.items()}
-    union = np.unique(np.concatenate(list(packed.values())))
+    union = union_of(packed.values())
     motion = motion_truth(world, unpack_keys(union), resolution, times)
+    moving_now = motion.moving_now
+    if seen_now is not None:
+        seen = union_of([pack_keys(np.floor(np.asarray(seen_now, np.float64)[:, :3] / resolution).astype(np.int64))])
+        index = np.minimum(np.searchsorted(seen, union), len(seen) - 1)
+        moving_now = moving_now & (seen[index] == union)
     static_truth = motion.static_truth()
+    scored_static = static_truth.state != NO_TRUTH
 
     def truth_of(keys):  # compare_maps asks for the truth of (a subset of) the same union
         index = np.searchsorted(union, pack_keys(keys))
         return VoxelTruth(static_truth.state[index], static_truth.label[index])
 
     static = compare_maps(maps, truth_of)
+    static_classes = np.flatnonzero(np.bincount(static_truth.label[static_truth.state == OCCUPIED]))
+    static_classes = static_classes[static_classes > 0]
     out = {"voxels": {"union": int(len(union)), "swept": int(motion.swept.sum()),
-                      "swept_free": int(motion.swept_free.sum()), "moving_now": int(motion.moving_now.sum()),
+                      "swept_free": int(motion.swept_free.sum()), "moving_now": int(moving_now.sum()),
                       "static": int(motion.static.sum()), "static_scored": static["voxels"]["scored"]},
-           "time": float(times[-1]), "static_scene": static}
+           "time": float(times[-1]), "static_classes": static_classes.tolist(), "static_scene": static}
     ghosts = {}
     for name, scored_map in maps.items():
         _, state, _, _ = on_keys(scored_map, packed[name], union)
         ghosts[name] = ghost_voxels(state, motion.truth.state, motion.swept)
-        scored_static = static_truth.state != NO_TRUTH
+        class_iou = np.asarray(static[name].get("class_iou", [np.nan] * (static_classes.max(initial=0) + 1)))
         out[name] = {"ghosts": int(ghosts[name].sum()),
-                     **moving_iou(state, motion.moving_now, motion.swept_free),
+                     **moving_iou(state, moving_now, motion.swept_free),
                      "static_auc": static[name]["auc"],
                      "static_iou": occupied_iou(state[scored_static], static_truth.state[scored_static]),
-                     "static_miou": static[name].get("miou", float("nan"))}
+                     "static_miou": _nanmean(class_iou[static_classes])}
     for name in maps:
         out[name]["ghosts_removed"] = ghosts_removed(ghosts[baseline], ghosts[name]) if baseline in maps \
             else float("nan")
     return out
+
+
+def _nanmean(values) -> float:
+    values = np.asarray(values, np.float64)
+    return float(np.nanmean(values)) if np.any(np.isfinite(values)) else float("nan")

@@ -47,3 +47,32 @@ def _iou_cell(value: float) -> str:
 def format_results(results: dict) -> str:
     """Either table, by the kind of results."""
     return points_table(results) if results.get("protocol") == "semantickitti" else metrics_table(results)
+
+
+DYNAMIC_COLUMNS = (("ghosts", "ghosts", "{:,}"), ("ghosts_removed", "removed", "{:.1%}"),
+                   ("moving_iou", "moving IoU", "{:.3f}"), ("static_auc", "static AUC", "{:.3f}"),
+                   ("static_iou", "static IoU", "{:.3f}"), ("static_miou", "static mIoU", "{:.3f}"),
+                   ("seconds_fuse", "fuse s", "{:.2f}"))
+
+
+def dynamic_table(results: dict, baseline: str = "bki") -> str:
+    """score_dynamic results as a fixed-width text table (one row per map; skipped maps say why);
+    ghosts_removed is against the map named `baseline`."""
+    width = 13
+    rows = [f"{'map':<12}" + "".join(f"{title:>{width}}" for _, title, _ in DYNAMIC_COLUMNS)]
+    for name, metrics in results.items():
+        if not isinstance(metrics, dict) or name in ("voxels", "static_scene"):
+            continue
+        if "skipped" in metrics:
+            rows.append(f"{name:<12}  {metrics['skipped']}")
+            continue
+        cells = [fmt.format(metrics[key]) if metrics.get(key) == metrics.get(key) else "–"   # NaN: –
+                 for key, _, fmt in DYNAMIC_COLUMNS]
+        rows.append(f"{name:<12}" + "".join(f"{c:>{width}}" for c in cells))
+    voxels = results["voxels"]
+    rows.append(f"at t = {results['time']:g} s on the {voxels['union']:,} voxels any map holds: ghosts are voxels "
+                f"called occupied where a moving object was and is no more ({voxels['swept_free']:,} such voxels); "
+                f"removed: the share of {baseline}'s ghosts gone; moving IoU on the {voxels['moving_now']:,} voxels the "
+                f"moving objects fill now; static: the {voxels['static_scored']:,} scored voxels no moving object "
+                f"came near")
+    return "\n".join(rows)

@@ -34,13 +34,19 @@ def world_truth(world, keys, resolution: float) -> VoxelTruth:
     keys = np.asarray(keys)
     if keys.ndim != 2 or keys.shape[1] != 3:
         raise TibkiError(f"world truth needs 3-D voxel keys (M, 3), got shape {keys.shape}")
-    centers = (keys + 0.5) * resolution
-    sdf, nearest = world.sdf(centers)
+    sdf, nearest = world.sdf((keys + 0.5) * resolution)
+    return truth_of_distances(sdf, world.labels[nearest], resolution)
+
+
+def truth_of_distances(sdf, nearest_label, resolution: float) -> VoxelTruth:
+    """The voxel rule of world_truth on the signed distances of voxel centres to the surfaces and the
+    class of each centre's nearest surface."""
+    sdf = np.asarray(sdf)
     occupied = np.abs(sdf) <= np.sqrt(3) / 2 * resolution
     free = sdf > resolution
-    state = np.full(len(keys), NO_TRUTH, np.int8)
+    state = np.full(len(sdf), NO_TRUTH, np.int8)
     state[free], state[occupied] = FREE, OCCUPIED
-    label = np.where(occupied, world.labels[nearest], 0).astype(np.int32)
+    label = np.where(occupied, nearest_label, 0).astype(np.int32)
     return VoxelTruth(state, label)
 
 
