@@ -15,10 +15,17 @@ from .config import MapConfig
 from .fileio import write_json
 
 BKI, DBKI, FORGETTING = "bki", "d-bki", "forgetting"
-FORGET_HALF_LIFE = 3.0  # scans
+FORGET_HALF_LIFE = 2.0  # scans
+# D-BKI's flow kernel for this street (flows in metres per scan: cars 2, pedestrians 0.3 at full size).
+# A voxel's flow is about flow_sf2 · (mean Matérn weight) · |v|, and its counts decay by exp(−f²):
+# at D-BKI's own σ0 = 0.2 the flows stay below 0.3, hardly anything decays, and propagation's mass
+# (propagated points feed no flow) leaves more ghosts than static BKI (full size: 16,262 against
+# 10,119). σ0 = 16 and ℓ = 0.5 m without propagation remove 96 % of them at full size, 92 % tiny.
+DBKI_PARAMETERS = {"flow_sf2": 16.0, "flow_ell": 0.5, "propagate": False}
 SLICE_HEIGHT = 1.0      # metres: through the cars' bodies and the pedestrians
 SHOWN_ACROSS = 13.0     # metres either side of the street's axis in topdown.png (the buildings' backs)
 LABEL_CONFUSION = 0.05  # the share of points whose class is wrong (a segmentation network's mistakes)
+CONFIG_FIELDS = ("num_class", "spatiotemporal", "moving_classes", "flow_sf2", "flow_ell", "propagate", "forget_half_life")
 NO_ENGINE = ("skipped: this tibki has no scene-flow model or forgetting yet (BKIMap.insert_scan takes no "
              "flow=); the D-BKI engine of issue 16 provides them")
 
@@ -48,7 +55,7 @@ def dynamic_demo_configs(max_range: float, num_class: int, moving_classes) -> di
     """The tibki maps the demo fuses: static semantic BKI, D-BKI (moving classes and free space
     depleted by the flow) and forgetting (no flow; every count decays with a half-life in scans)."""
     base = MapConfig(max_range=max_range, num_class=num_class)
-    return {BKI: base, DBKI: base.replace(spatiotemporal=True, moving_classes=[0, *moving_classes]),
+    return {BKI: base, DBKI: base.replace(spatiotemporal=True, moving_classes=[0, *moving_classes], **DBKI_PARAMETERS),
             FORGETTING: base.replace(forget_half_life=FORGET_HALF_LIFE)}
 
 
@@ -106,8 +113,7 @@ def run_dynamic_demo(outdir, size: str = "full", seed: int = 0, octomap: bool = 
     summary = {"world": {"name": world.name, "seed": seed, "static_primitives": len(world.static.primitives),
                          "movers": len(world.movers), "scan_period": shape.scan_period},
                "lidar": vars(lidar), "scans": len(scans), "points": points, "moving_points": moving,
-               "configs": {name: {"spatiotemporal": c.spatiotemporal, "moving_classes": c.moving_classes,
-                                  "forget_half_life": c.forget_half_life} for name, c in configs.items()},
+               "configs": {name: {field: getattr(c, field) for field in CONFIG_FIELDS} for name, c in configs.items()},
                "seconds": {"simulate": seconds_simulate, "score": seconds_score,
                            "total": time.perf_counter() - started},
                "results": results}

@@ -102,7 +102,10 @@ def warm_up(config: MapConfig) -> None:
         origin = np.asarray(config.center_m)
         hits = origin + np.eye(dim)[:1] * max(2 * config.free_resolution, 3 * config.resolution)
         labels = np.ones(1, np.int32)
-        m.insert_scan(hits, origin=origin, labels=labels)
+        temporal = {"flow": np.zeros_like(hits)} if config.spatiotemporal else {}  # a D-BKI map needs flow
+        if config.forget_unit == "seconds":
+            temporal["time"] = 0.0
+        m.insert_scan(hits, origin=origin, labels=labels, **temporal)
         m.extract()
         m.query(hits)
     finally:
