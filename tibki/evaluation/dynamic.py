@@ -59,33 +59,64 @@ def motion_truth(world, keys, resolution: float, times) -> MotionTruth:
     """MotionTruth of the voxels with integer keys (M, 3) of a DynamicWorld, at the last of the
     scan times `times` (s), the regions swept over all of them.
 
-    The truth at t is world_truth of world.at(t), computed from the static scene's distances and
-    the movers' (each mover only at the centres within its reach: a box about its path, widened
-    by its bounding radius and one voxel; every centre outside is farther than one voxel from it,
-    where no voxel's truth or region depends on it).
+    The truth at t equals world_truth of world.at(t). It is computed from distances to the static
+    primitives and to each mover at each time, each only at the centres within one voxel of the
+    primitive's bounding box (see _distances_near): no voxel's truth or region depends on a
+    primitive farther than one voxel from its centre.
     """
     keys = np.asarray(keys)
     times = [float(t) for t in times]
     centers = (keys + 0.5) * resolution
     band = np.sqrt(3) / 2 * resolution
-    static_sdf, static_nearest = world.static.sdf(centers)
+    index = _BoxIndex(centers)
+    static_sdf, static_label = _distances_near(world.static.primitives, centers, resolution, index)
     touched, near = np.zeros(len(keys), bool), np.zeros(len(keys), bool)
-    now_sdf, now_label = np.full(len(keys), np.inf), np.zeros(len(keys), np.int32)
-    for mover in world.movers:
-        path = np.array([mover.path.at(t) for t in times])
-        reach = mover.primitive.bounding_radius() + resolution
-        pick = np.flatnonzero(np.all((centers >= path.min(axis=0) - reach) & (centers <= path.max(axis=0) + reach),
-                                     axis=1))
-        for t in times:
-            distance = mover.at(t).sdf(centers[pick])
-            touched[pick] |= distance <= band
-            near[pick] |= distance <= resolution
-        closer = np.abs(distance) < np.abs(now_sdf[pick])  # distance: at t = times[-1]; first mover wins ties
-        now_sdf[pick[closer]], now_label[pick[closer]] = distance[closer], mover.primitive.label
-    nearest_label = np.where(np.abs(static_sdf) <= np.abs(now_sdf), world.static.labels[static_nearest], now_label)
+    for t in times:
+        distance, label = _distances_near([m.at(t) for m in world.movers], centers, resolution, index)
+        touched |= distance <= band
+        near |= distance <= resolution
+    now_sdf, now_label = distance, label  # at t = times[-1]
+    # the nearest surface: static first where as near (world.at(t) lists the static primitives first)
+    nearest_label = np.where(np.abs(static_sdf) <= np.abs(now_sdf), static_label, now_label)
     truth = truth_of_distances(np.minimum(static_sdf, now_sdf), nearest_label, resolution)
     static_free = static_sdf > resolution
     return MotionTruth(truth, touched & static_free, (np.abs(now_sdf) <= band) & static_free, ~near)
+
+
+def _distances_near(primitives, centers, reach: float, index=None):
+    """(signed distance to the union of the primitives, class of the nearest surface) at every centre,
+    computed only where a primitive's bounding box widened by `reach` holds the centre (inf and
+    class 0 where none does). Exact wherever the union's distance is at most `reach`, and every
+    primitive within `reach` of a centre is counted for its nearest surface (the first of equals).
+    index: a _BoxIndex of the centres, to reuse."""
+    index = index or _BoxIndex(centers)
+    sdf, label = np.full(len(centers), np.inf), np.zeros(len(centers), np.int32)
+    nearest = np.full(len(centers), np.inf)
+    for primitive in primitives:
+        close = index.within(*primitive.bounding_box(reach))
+        distance = primitive.sdf(centers[close])
+        sdf[close] = np.minimum(sdf[close], distance)
+        closer = np.abs(distance) < nearest[close]
+        nearest[close[closer]], label[close[closer]] = np.abs(distance[closer]), primitive.label
+    return sdf, label
+
+
+class _BoxIndex:
+    """Points sorted by x, to find those inside axis-aligned boxes without a pass over all of them."""
+
+    def __init__(self, points):
+        self.order = np.argsort(points[:, 0], kind="stable")
+        self.sorted = np.ascontiguousarray(points[self.order])
+        self.x = np.ascontiguousarray(self.sorted[:, 0])
+
+    def within(self, lo, hi) -> np.ndarray:
+        """Indices (into the points given) of the points with lo ≤ p ≤ hi in every coordinate."""
+        start, stop = np.searchsorted(self.x, lo[0], side="left"), np.searchsorted(self.x, hi[0], side="right")
+        part = self.sorted[start:stop]
+        inside = np.ones(len(part), bool)
+        for axis in range(1, part.shape[1]):
+            inside &= (part[:, axis] >= lo[axis]) & (part[:, axis] <= hi[axis])
+        return self.order[start:stop][inside]
 
 
 def ghost_voxels(state, truth_state, swept) -> np.ndarray:

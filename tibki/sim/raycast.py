@@ -92,7 +92,7 @@ def _cast(origins: ti.types.ndarray(dtype=ti.f32, ndim=2), directions: ti.types.
         which[i] = best_index
 
 
-def _half_extents(primitive) -> tuple:
+def half_extents(primitive) -> tuple:
     """Box: half edges; cylinder: radius, radius, half height; sphere: radius three times."""
     x, y, z = primitive.size
     if primitive.kind == "box":
@@ -108,7 +108,7 @@ def pack_primitives(primitives) -> dict:
     codes = {"box": BOX, "cylinder": CYLINDER, "sphere": SPHERE}
     return {"centers": np.array([p.center for p in primitives], np.float32).reshape(-1, 3),
             "rotations": np.array([p.rotation.reshape(9) for p in primitives], np.float32).reshape(-1, 9),
-            "halves": np.array([_half_extents(p) for p in primitives], np.float32).reshape(-1, 3),
+            "halves": np.array([half_extents(p) for p in primitives], np.float32).reshape(-1, 3),
             "kinds": np.array([codes[p.kind] for p in primitives], np.int32)}
 
 

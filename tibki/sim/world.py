@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TibkiError
-from .raycast import cast_rays, pack_primitives
+from .raycast import cast_rays, half_extents, pack_primitives
 
 CLASS_NAMES = ("free", "ground", "wall", "box", "pole", "sphere", "ramp")
 NUM_CLASSES = len(CLASS_NAMES)  # free space is class 0
@@ -74,6 +74,13 @@ class Primitive:
         if self.kind == "cylinder":
             return float(np.hypot(self.size[0], self.size[2] / 2))
         return float(self.size[0])
+
+    def bounding_box(self, margin: float = 0.0):
+        """(lo, hi): corners of an axis-aligned box in the world frame that holds the solid, widened
+        by `margin` metres on every side (exact for a box; for a cylinder or sphere, that of its
+        enclosing body-frame box)."""
+        half = np.abs(self.rotation) @ np.asarray(half_extents(self)) + margin
+        return np.asarray(self.center) - half, np.asarray(self.center) + half
 
     def mesh(self):
         """This solid as a closed trimesh.Trimesh in the world frame (MESH_RESOLUTION segments), for
