@@ -22,7 +22,7 @@ FORGET_HALF_LIFE = 2.0  # scans
 # (propagated points feed no flow) leaves more ghosts than static BKI (full size: 16,262 against
 # 10,119). σ0 = 16 and ℓ = 0.5 m without propagation remove 96 % of them at full size, 92 % tiny.
 DBKI_PARAMETERS = {"flow_sf2": 16.0, "flow_ell": 0.5, "propagate": False}
-SLICE_HEIGHT = 1.0      # metres: through the cars' bodies and the pedestrians
+COLUMN_LO, COLUMN_HI = 0.3, 1.8  # metres: topdown.png shows the voxels between, above the road up to the cars' tops
 SHOWN_ACROSS = 13.0     # metres either side of the street's axis in topdown.png (the buildings' backs)
 LABEL_CONFUSION = 0.05  # the share of points whose class is wrong (a segmentation network's mistakes)
 CONFIG_FIELDS = ("num_class", "spatiotemporal", "moving_classes", "flow_sf2", "flow_ell", "propagate", "forget_half_life")
@@ -124,19 +124,38 @@ def run_dynamic_demo(outdir, size: str = "full", seed: int = 0, octomap: bool = 
 
 
 def _topdown(runs, world, t: float, resolution: float, path) -> None:
-    """The slice at SLICE_HEIGHT at time t: the truth (free 0, occupied 1) beside each map's occupancy."""
+    """The street from above at time t: per column of voxels between COLUMN_LO and COLUMN_HI metres
+    (above the road, up to the cars' and pedestrians' tops), occupied (1) where any voxel of it is
+    OCCUPIED, else free (0) where one is FREE; the truth at t beside each map."""
     from .evaluation.compare import union_of
+    from .evaluation.dynamic import motion_truth
     from .evaluation.plots import slices_figure
-    from .evaluation.truth import world_truth
     from .kernels.keys import pack_keys, unpack_keys
 
-    z_key = int(np.floor(SLICE_HEIGHT / resolution))
+    z_lo, z_hi = int(np.floor(COLUMN_LO / resolution)), int(np.floor(COLUMN_HI / resolution))
     union = unpack_keys(union_of(pack_keys(run.scored.keys) for run in runs))
-    in_slice = union[union[:, 2] == z_key]  # truth only where the figure shows it
-    truth = world_truth(world.at(t), in_slice, resolution)
-    half = int(np.ceil(world.half_size / resolution))
-    across = int(np.ceil(SHOWN_ACROSS / resolution))
-    panels = [(f"truth at t = {t:g} s", in_slice, np.where(truth.scored, truth.state.astype(np.float64), np.nan))]
-    panels += [(run.name, run.scored.keys, run.scored.prob) for run in runs]
-    slices_figure(panels, path, resolution, SLICE_HEIGHT, (-half, -across), (half, across), "occupancy probability",
-                  "RdYlGn_r")
+    in_band = union[(union[:, 2] >= z_lo) & (union[:, 2] <= z_hi)]  # truth only where the figure shows it
+    truth = motion_truth(world, in_band, resolution, [t]).truth
+    panels = [(f"truth at t = {t:g} s", *_columns(in_band, truth.state, z_lo, z_hi))]
+    panels += [(run.name, *_columns(run.scored.keys, run.scored.state, z_lo, z_hi)) for run in runs]
+    half, across = int(np.ceil(world.half_size / resolution)), int(np.ceil(SHOWN_ACROSS / resolution))
+    slices_figure(panels, path, resolution, (z_lo + 0.5) * resolution, (-half, -across), (half, across),
+                  "free (0) or occupied (1)", "RdYlGn_r", where=f"in a column from {COLUMN_LO:g} to {COLUMN_HI:g} m")
+
+
+def _columns(keys, state, z_lo: int, z_hi: int):
+    """(keys at height z_lo, value) per (x, y) column of the voxels with z keys in [z_lo, z_hi]: 1 where
+    one of them is OCCUPIED, else 0 where one is FREE; columns with neither are left out."""
+    from .evaluation.compare import union_of
+    from .evaluation.metrics import FREE, OCCUPIED
+    from .kernels.keys import pack_keys, unpack_keys
+
+    keys, state = np.asarray(keys), np.asarray(state)
+    pick = (keys[:, 2] >= z_lo) & (keys[:, 2] <= z_hi) & ((state == OCCUPIED) | (state == FREE))
+    columns = pack_keys(keys[pick, :2])
+    occupied = union_of([columns[state[pick] == OCCUPIED]])
+    seen = union_of([columns])
+    value = np.zeros(len(seen))
+    value[np.searchsorted(seen, occupied)] = 1.0
+    flat = unpack_keys(seen, 2)
+    return np.column_stack([flat, np.full(len(flat), z_lo)]), value

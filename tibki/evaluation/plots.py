@@ -42,8 +42,10 @@ def slice_image(keys, values, z_key: int, lo, hi) -> np.ndarray:
     return image
 
 
-def slices_figure(panels: list, path, resolution: float, height: float, lo, hi, label: str, cmap: str) -> None:
-    """Side-by-side horizontal slices at `height` metres: panels = [(title, keys, values)]."""
+def slices_figure(panels: list, path, resolution: float, height: float, lo, hi, label: str, cmap: str,
+                  where: str = "") -> None:
+    """Side-by-side horizontal slices at `height` metres: panels = [(title, keys, values)]. where: what
+    the colour bar says of the slice (default "at z = HEIGHT m")."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -61,6 +63,6 @@ def slices_figure(panels: list, path, resolution: float, height: float, lo, hi, 
         ax.set_facecolor("0.85")
         ax.set(title=title, xlabel="x (m)")
     axes[0][0].set_ylabel("y (m)")
-    figure.colorbar(shown, ax=axes[0].tolist(), shrink=0.8, label=f"{label} at z = {height:.2f} m (grey: unobserved)")
+    figure.colorbar(shown, ax=axes[0].tolist(), shrink=0.8, label=f"{label} {where or f'at z = {height:.2f} m'} (grey: unobserved)")
     _save(figure, path)
     plt.close(figure)
