@@ -38,9 +38,9 @@ def test_dynamic_demo_writes_its_files_and_static_bki_leaves_a_trail(dynamic_dem
 def test_dbki_and_forgetting_remove_the_trail_and_keep_the_static_scene(dynamic_demo):
     results = dynamic_demo[2]["results"]
     bki, dbki, forgetting = results["bki"], results["d-bki"], results["forgetting"]
-    assert dbki["ghosts"] < 0.5 * bki["ghosts"] and dbki["ghosts_removed"] > 0.5
+    assert dbki["ghosts"] < 0.2 * bki["ghosts"] and dbki["ghosts_removed"] > 0.8   # tiny: 705 of 8,324; 92 %
     assert dbki["moving_iou"] > bki["moving_iou"]
-    assert dbki["static_auc"] > bki["static_auc"] - 0.01
+    assert dbki["static_auc"] > bki["static_auc"] - 0.005   # issue 16: the static scene must not get worse
     assert forgetting["ghosts"] < bki["ghosts"]
 
 

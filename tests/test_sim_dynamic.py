@@ -133,3 +133,5 @@ def test_street_scans_carry_each_movers_exact_flow(tmp_path):
     world.save(tmp_path / "street.json")
     saved = json.loads((tmp_path / "street.json").read_text())
     assert len(saved["movers"]) == 7 and saved["scan_period"] == 0.2 and saved["static"]["name"] == "street"
+    with pytest.raises(TibkiError, match="street.json' is a moving world"):
+        World.load(tmp_path / "street.json")   # (tibki eval --truth takes static worlds only)

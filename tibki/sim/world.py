@@ -190,6 +190,12 @@ class World:
         path = Path(path)
         try:
             values = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise TibkiError(f"cannot read world file '{path}': {exc}") from None
+        if isinstance(values, dict) and "movers" in values:
+            raise TibkiError(f"world file '{path}' is a moving world (tibki demo --world dynamic): only static "
+                             f"worlds load as a World; its truth changes with time")
+        try:
             primitives = [Primitive(kind=p["kind"], center=tuple(p["center"]), size=tuple(p["size"]),
                                     label=int(p["label"]), yaw=float(p.get("yaw", 0)), pitch=float(p.get("pitch", 0)))
                           for p in values["primitives"]]
