@@ -135,3 +135,18 @@ def test_street_scans_carry_each_movers_exact_flow(tmp_path):
     assert len(saved["movers"]) == 7 and saved["scan_period"] == 0.2 and saved["static"]["name"] == "street"
     with pytest.raises(TibkiError, match="street.json' is a moving world"):
         World.load(tmp_path / "street.json")   # (tibki eval --truth takes static worlds only)
+
+
+def test_moving_scans_write_their_flow_as_pcd_fields(box_passing, tmp_path):
+    from pypcd4 import PointCloud
+
+    from tibki.sim import write_pcd_folder
+
+    scans = simulate(box_passing, Lidar(beams=8, azimuths=90, range_noise=0.0), [pose_matrix(0, 0, 1, 0)] * 2)
+    folder = write_pcd_folder(scans, tmp_path / "pcd")
+    cloud = PointCloud.from_path(folder / "scan_2.pcd")
+    assert cloud.fields == ("x", "y", "z", "vx", "vy", "vz", "label")   # D-BKI's layout
+    data = cloud.numpy()
+    np.testing.assert_array_equal(data[:, 3:6], scans[1].flow)
+    np.testing.assert_array_equal(data[:, 6], scans[1].labels)
+    assert np.any(data[:, 3] == np.float32(0.5))   # the box: 2 m/s for 0.25 s

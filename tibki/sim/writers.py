@@ -8,16 +8,22 @@ from ..readers.poses import matrix_quaternion
 from ..scan_input import apply_pose
 
 
-def write_pcd(path, points, viewpoint, labels=None, encoding=None) -> None:
-    """One PCD file with x y z (and a uint32 label field) and a VIEWPOINT (tx ty tz qw qx qy qz)."""
+def write_pcd(path, points, viewpoint, labels=None, encoding=None, flow=None) -> None:
+    """One PCD file with x y z (then, when given, the scene flow as vx vy vz and a uint32 label field:
+    D-BKI's layout) and a VIEWPOINT (tx ty tz qw qx qy qz)."""
     from pypcd4 import Encoding, PointCloud
 
     points = np.asarray(points, np.float32)
-    if labels is None:
+    if labels is None and flow is None:
         cloud = PointCloud.from_xyz_points(points)
     else:
-        fields, types = ("x", "y", "z", "label"), (np.float32, np.float32, np.float32, np.uint32)
-        cloud = PointCloud.from_points([*points.T, np.asarray(labels, np.uint32)], fields, types)
+        columns, fields, types = [*points.T], ["x", "y", "z"], [np.float32] * 3
+        if flow is not None:
+            columns, fields, types = columns + [*np.asarray(flow, np.float32).T], fields + ["vx", "vy", "vz"], \
+                types + [np.float32] * 3
+        if labels is not None:
+            columns, fields, types = columns + [np.asarray(labels, np.uint32)], fields + ["label"], types + [np.uint32]
+        cloud = PointCloud.from_points(columns, tuple(fields), tuple(types))
     cloud.metadata.viewpoint = tuple(float(v) for v in viewpoint)
     atomic_write(path, lambda handle: cloud.save(handle, encoding=encoding or Encoding.BINARY))
 
@@ -29,12 +35,14 @@ def viewpoint_of(pose) -> tuple:
 
 def write_pcd_folder(scans, folder) -> Path:
     """scan_1.pcd, scan_2.pcd … in the original BGKOctoMap layout: world-frame points, the pose
-    as VIEWPOINT, labels (when the scans have them) as a `label` field."""
+    as VIEWPOINT, labels (when the scans have them) as a `label` field, and scene flow (when they
+    have it: a moving world's scans) as `vx vy vz` in the world frame, as D-BKI's data."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     for i, scan in enumerate(scans, 1):
         points = scan.points if scan.world_frame else _to_world(scan.points, scan.pose)
-        write_pcd(folder / f"scan_{i}.pcd", points, viewpoint_of(scan.pose), scan.labels)
+        flow = scan.flow if scan.world_frame or scan.flow is None else scan.flow @ np.asarray(scan.pose)[:3, :3].T
+        write_pcd(folder / f"scan_{i}.pcd", points, viewpoint_of(scan.pose), scan.labels, flow=flow)
     return folder
 
 
