@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TibkiError
-from .raycast import cast_rays, pack_primitives
+from .raycast import cast_rays, half_extents, pack_primitives
 
 CLASS_NAMES = ("free", "ground", "wall", "box", "pole", "sphere", "ramp")
 NUM_CLASSES = len(CLASS_NAMES)  # free space is class 0
@@ -75,6 +75,13 @@ class Primitive:
             return float(np.hypot(self.size[0], self.size[2] / 2))
         return float(self.size[0])
 
+    def bounding_box(self, margin: float = 0.0):
+        """(lo, hi): corners of an axis-aligned box in the world frame that holds the solid, widened
+        by `margin` metres on every side (exact for a box; for a cylinder or sphere, that of its
+        enclosing body-frame box)."""
+        half = np.abs(self.rotation) @ np.asarray(half_extents(self)) + margin
+        return np.asarray(self.center) - half, np.asarray(self.center) + half
+
     def mesh(self):
         """This solid as a closed trimesh.Trimesh in the world frame (MESH_RESOLUTION segments), for
         viewing: ray casting uses the exact surfaces (tibki.sim.raycast)."""
@@ -128,14 +135,19 @@ class World:
             nearest[closer], nearest_abs[closer] = i, np.abs(distance[closer])
         return union, nearest
 
+    def cast(self, origins, directions):
+        """Distance to the first surface along each ray (inf when none) and the index of its
+        primitive (−1 when none). Exact (tibki.sim.raycast, a Taichi kernel)."""
+        if self._packed is None:
+            self._packed = pack_primitives(self.primitives)
+        return cast_rays(self._packed, origins, directions)
+
     def raycast(self, origins, directions):
         """Distance to the first surface along each ray (inf when none) and that surface's class (0 when none).
 
         Exact: rays meet the primitives' analytic surfaces (tibki.sim.raycast, a Taichi kernel).
         """
-        if self._packed is None:
-            self._packed = pack_primitives(self.primitives)
-        distance, which = cast_rays(self._packed, origins, directions)
+        distance, which = self.cast(origins, directions)
         labels = np.zeros(len(which), np.int32)
         labels[which >= 0] = self.labels[which[which >= 0]]
         return distance, labels
@@ -178,6 +190,12 @@ class World:
         path = Path(path)
         try:
             values = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise TibkiError(f"cannot read world file '{path}': {exc}") from None
+        if isinstance(values, dict) and "movers" in values:
+            raise TibkiError(f"world file '{path}' is a moving world (tibki demo --world dynamic): only static "
+                             f"worlds load as a World; its truth changes with time")
+        try:
             primitives = [Primitive(kind=p["kind"], center=tuple(p["center"]), size=tuple(p["size"]),
                                     label=int(p["label"]), yaw=float(p.get("yaw", 0)), pitch=float(p.get("pitch", 0)))
                           for p in values["primitives"]]

@@ -1,0 +1,161 @@
+"""`tibki demo --world dynamic`: a drive down a street with traffic (tibki.sim.traffic), fused by
+static semantic BKI, D-BKI (the scene-flow model), forgetting and OctoMap, scored at the last
+scan time against the exact moving world (tibki.evaluation.dynamic): ghost voxels, the moving
+objects' IoU at their current place, and the static scene's AUC and IoU. Writes metrics.json,
+world.json and topdown.png (the last scan time seen from above, maps beside the truth).
+"""
+import inspect
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .config import MapConfig
+from .fileio import write_json
+
+BKI, DBKI, FORGETTING = "bki", "d-bki", "forgetting"
+FORGET_HALF_LIFE = 2.0  # scans
+# D-BKI's flow kernel for this street (flows in metres per scan: cars 2, pedestrians 0.3 at full size).
+# A voxel's flow is about flow_sf2 · (mean Matérn weight) · |v|, and its counts decay by exp(−f²):
+# at D-BKI's own σ0 = 0.2 the flows stay below 0.3, hardly anything decays, and propagation's mass
+# (propagated points feed no flow) leaves more ghosts than static BKI (full size: 16,262 against
+# 10,119). σ0 = 16 and ℓ = 0.5 m without propagation remove 96 % of them at full size, 92 % tiny.
+DBKI_PARAMETERS = {"flow_sf2": 16.0, "flow_ell": 0.5, "propagate": False}
+COLUMN_LO, COLUMN_HI = 0.3, 1.8  # metres: topdown.png shows the voxels between, above the road up to the cars' tops
+SHOWN_ACROSS = 13.0     # metres either side of the street's axis in topdown.png (the buildings' backs)
+LABEL_CONFUSION = 0.05  # the share of points whose class is wrong (a segmentation network's mistakes)
+CONFIG_FIELDS = ("num_class", "spatiotemporal", "moving_classes", "flow_sf2", "flow_ell", "propagate", "forget_half_life")
+NO_ENGINE = ("skipped: this tibki has no scene-flow model or forgetting yet (BKIMap.insert_scan takes no "
+             "flow=); the D-BKI engine of issue 16 provides them")
+
+
+@dataclass
+class DynamicDemoSize:
+    """How much the dynamic demo simulates: scans taken every scan_period seconds."""
+
+    scans: int
+    beams: int
+    azimuths: int
+    scan_period: float
+
+
+DYNAMIC_SIZES = {"full": DynamicDemoSize(scans=20, beams=32, azimuths=1024, scan_period=0.2),
+                 "tiny": DynamicDemoSize(scans=6, beams=16, azimuths=360, scan_period=0.5)}
+
+
+def dynamic_engine_available() -> bool:
+    """Whether this tibki's maps take scene flow (and so forget, too): the D-BKI engine."""
+    from .map import BKIMap
+
+    return "flow" in inspect.signature(BKIMap.insert_scan).parameters
+
+
+def dynamic_demo_configs(max_range: float, num_class: int, moving_classes) -> dict:
+    """The tibki maps the demo fuses: static semantic BKI, D-BKI (moving classes and free space
+    depleted by the flow) and forgetting (no flow; every count decays with a half-life in scans)."""
+    base = MapConfig(max_range=max_range, num_class=num_class)
+    return {BKI: base, DBKI: base.replace(spatiotemporal=True, moving_classes=[0, *moving_classes], **DBKI_PARAMETERS),
+            FORGETTING: base.replace(forget_half_life=FORGET_HALF_LIFE)}
+
+
+def run_dynamic_demo(outdir, size: str = "full", seed: int = 0, octomap: bool = True,
+                     label_confusion: float = LABEL_CONFUSION, echo=print) -> dict:
+    """Simulate the street, fuse, score and write into outdir; returns the summary (also metrics.json)."""
+    from . import sim
+    from .evaluation import experiment
+    from .evaluation.dynamic import score_dynamic
+    from .evaluation.report import dynamic_table
+
+    started = time.perf_counter()
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    shape = DYNAMIC_SIZES[size]
+    world = sim.street(seed, scan_period=shape.scan_period)
+    lidar = sim.Lidar(beams=shape.beams, azimuths=shape.azimuths, dropout=0.02, label_confusion=label_confusion)
+    start = time.perf_counter()
+    scans = sim.simulate(world, lidar, world.sensor_poses(shape.scans), seed=seed)
+    seconds_simulate = time.perf_counter() - start
+    points = sum(len(s.points) for s in scans)
+    moving = sum(int(np.isin(s.labels, sim.MOVING_CLASSES).sum()) for s in scans)
+    echo(f"world 'street' (seed {seed}): {len(world.static.primitives)} static primitives, {len(world.movers)} "
+         f"moving; {len(scans)} scans every {shape.scan_period:g} s of {shape.beams}×{shape.azimuths} beams, "
+         f"{points:,} points ({moving:,} labelled moving), simulated in {seconds_simulate:.2f} s")
+    world.save(outdir / "world.json")
+
+    configs = dynamic_demo_configs(lidar.max_range, world.num_classes, sim.MOVING_CLASSES)
+    engine = dynamic_engine_available()
+    runs, skipped = [], {}
+    for name, config in configs.items():
+        if name != BKI and not engine:
+            skipped[name] = NO_ENGINE
+            echo(f"  {name:<12} {NO_ENGINE}")
+            continue
+        runs.append(experiment.fuse_bki(scans, config, name))
+        echo(f"  fused {name:<12} {runs[-1].seconds:6.2f} s")
+    if octomap and experiment.octomap_available():
+        runs.append(experiment.fuse_octomap(scans, configs[BKI].resolution, lidar.max_range))
+        echo(f"  fused {experiment.OCTOMAP:<12} {runs[-1].seconds:6.2f} s")
+    elif octomap:
+        echo("  OctoMap baseline skipped: pyoctomap is not installed (pip install 'tibki[io]')")
+
+    start = time.perf_counter()
+    resolution = configs[BKI].resolution
+    times = [s.timestamp for s in scans]
+    results = score_dynamic({run.name: run.scored for run in runs}, world, resolution, times, baseline=BKI,
+                            seen_now=scans[-1].points)
+    for run in runs:
+        results[run.name]["seconds_fuse"] = run.seconds
+    results.update({name: {"skipped": why} for name, why in skipped.items()})
+    seconds_score = time.perf_counter() - start
+    _topdown(runs, world, times[-1], resolution, outdir / "topdown.png")
+
+    summary = {"world": {"name": world.name, "seed": seed, "static_primitives": len(world.static.primitives),
+                         "movers": len(world.movers), "scan_period": shape.scan_period},
+               "lidar": vars(lidar), "scans": len(scans), "points": points, "moving_points": moving,
+               "configs": {name: {field: getattr(c, field) for field in CONFIG_FIELDS} for name, c in configs.items()},
+               "seconds": {"simulate": seconds_simulate, "score": seconds_score,
+                           "total": time.perf_counter() - started},
+               "results": results}
+    write_json(outdir / "metrics.json", summary)
+    echo(dynamic_table(results, BKI))
+    echo(f"wrote {outdir}/: metrics.json, world.json, topdown.png ({summary['seconds']['total']:.0f} s in all)")
+    return summary
+
+
+def _topdown(runs, world, t: float, resolution: float, path) -> None:
+    """The street from above at time t: per column of voxels between COLUMN_LO and COLUMN_HI metres
+    (above the road, up to the cars' and pedestrians' tops), occupied (1) where any voxel of it is
+    OCCUPIED, else free (0) where one is FREE; the truth at t beside each map."""
+    from .evaluation.compare import union_of
+    from .evaluation.dynamic import motion_truth
+    from .evaluation.plots import slices_figure
+    from .kernels.keys import pack_keys, unpack_keys
+
+    z_lo, z_hi = int(np.floor(COLUMN_LO / resolution)), int(np.floor(COLUMN_HI / resolution))
+    union = unpack_keys(union_of(pack_keys(run.scored.keys) for run in runs))
+    in_band = union[(union[:, 2] >= z_lo) & (union[:, 2] <= z_hi)]  # truth only where the figure shows it
+    truth = motion_truth(world, in_band, resolution, [t]).truth
+    panels = [(f"truth at t = {t:g} s", *_columns(in_band, truth.state, z_lo, z_hi))]
+    panels += [(run.name, *_columns(run.scored.keys, run.scored.state, z_lo, z_hi)) for run in runs]
+    half, across = int(np.ceil(world.half_size / resolution)), int(np.ceil(SHOWN_ACROSS / resolution))
+    slices_figure(panels, path, resolution, (z_lo + 0.5) * resolution, (-half, -across), (half, across),
+                  "free (0) or occupied (1)", "RdYlGn_r", where=f"in a column from {COLUMN_LO:g} to {COLUMN_HI:g} m")
+
+
+def _columns(keys, state, z_lo: int, z_hi: int):
+    """(keys at height z_lo, value) per (x, y) column of the voxels with z keys in [z_lo, z_hi]: 1 where
+    one of them is OCCUPIED, else 0 where one is FREE; columns with neither are left out."""
+    from .evaluation.compare import union_of
+    from .evaluation.metrics import FREE, OCCUPIED
+    from .kernels.keys import pack_keys, unpack_keys
+
+    keys, state = np.asarray(keys), np.asarray(state)
+    pick = (keys[:, 2] >= z_lo) & (keys[:, 2] <= z_hi) & ((state == OCCUPIED) | (state == FREE))
+    columns = pack_keys(keys[pick, :2])
+    occupied = union_of([columns[state[pick] == OCCUPIED]])
+    seen = union_of([columns])
+    value = np.zeros(len(seen))
+    value[np.searchsorted(seen, occupied)] = 1.0
+    flat = unpack_keys(seen, 2)
+    return np.column_stack([flat, np.full(len(flat), z_lo)]), value
