@@ -22,7 +22,9 @@ Where this departs from D-BKI's code (src/mapping/bkioctomap.cpp, bki.h, bkioctr
   length 2·resolution and σ0 = 1000);
 - decay acts on the observed mass only: the prior stays (D-BKI decays its prior-initialised ms too);
 - propagation runs (D-BKI's `prop` flag is never set, so its code adds none): the moved points add
-  the map's own kernel mass one scan later, as D-BKI's update would; `propagate: false` gives its code.
+  the map's own kernel mass one scan later, as D-BKI's update would, and their speed goes into that
+  scan's flow, so that predicted mass where the object does not show up decays like any other;
+  `propagate: false` gives D-BKI's code.
 """
 import numpy as np
 import taichi as ti
@@ -109,34 +111,38 @@ class TemporalModel:
         return (np.ascontiguousarray(training.points[moving]), np.ascontiguousarray(training.labels[moving]),
                 np.ascontiguousarray(training.flow[moving]))
 
-    def update_flow(self, training, inv_res: float, resolution: float, reserve, inside) -> None:
+    def update_flow(self, training, propagated, inv_res: float, resolution: float, reserve, inside) -> None:
         """Smooth this scan's moving speeds into the flow grid, relax every voxel's flow, and keep the
-        moving points at x + v for the next scan's propagation (those that stay inside the map)."""
+        moving points at x + v for the next scan's propagation (those that stay inside the map).
+
+        propagated: the last scan's points this scan added at x + v (points, labels, flow), or None;
+        their speeds count too, so that the mass they placed decays like observed mass unless the
+        object is seen there."""
         cfg, f = self.config, self.flow_grid
         if f is None:
             return
-        moved = self.moving_points(training)
-        if moved is not None:  # (flow balls wider than ℓ drop moving points near the map's edge: see below)
-            points, labels, flow = moved
-            speeds = np.linalg.norm(flow.astype(np.float64), axis=1).astype(np.float32)
+        observed = self.moving_points(training)
+        parts = [part for part in (observed, propagated) if part is not None]
+        if parts:
+            points, labels, flow = (np.ascontiguousarray(np.concatenate(column)) for column in zip(*parts))
             # a flow ball wider than ℓ must stay inside the grid too (the moving points are inside for ℓ)
             keep = inside(points, max(cfg.flow_reach_m, cfg.ell))
-            points, labels, flow = points[keep], labels[keep], flow[keep]
-            speeds = speeds[keep]
-            moved = moved if keep.any() else None
-        if moved is not None:
-            reach = cfg.flow_reach_m / resolution
-            reserve(lambda lo, leaf: blocks_touched(points, inv_res, lo, reach, leaf, f.shape), f)
-            free_moving = 1.0 if self.moving[0] else 0.0
-            params = np.array([cfg.flow_sf2, resolution / cfg.flow_ell, self.num_class, free_moving], np.float32)
-            scatter_kernels.scatter_ball(f.field, f.address, points, labels, speeds, f.field_key_lo, inv_res,
-                                         np.float32(reach), params, scatter_kernels.FLOW_SPEED)
-            if cfg.propagate:
-                ahead = (points.astype(np.float64) + flow).astype(np.float32)
-                keep = inside(ahead)
-                self.pending = (np.ascontiguousarray(ahead[keep]), labels[keep]) if keep.any() else None
-        if moved is None or not cfg.propagate:
-            self.pending = None
+            if keep.any():
+                points, labels = np.ascontiguousarray(points[keep]), np.ascontiguousarray(labels[keep])
+                speeds = np.linalg.norm(flow[keep].astype(np.float64), axis=1).astype(np.float32)
+                reach = cfg.flow_reach_m / resolution
+                reserve(lambda lo, leaf: blocks_touched(points, inv_res, lo, reach, leaf, f.shape), f)
+                free_moving = 1.0 if self.moving[0] else 0.0
+                params = np.array([cfg.flow_sf2, resolution / cfg.flow_ell, self.num_class, free_moving], np.float32)
+                scatter_kernels.scatter_ball(f.field, f.address, points, labels, speeds, f.field_key_lo, inv_res,
+                                             np.float32(reach), params, scatter_kernels.FLOW_SPEED)
+        self.pending = None
+        if cfg.propagate and observed is not None:  # only what was seen moves on, not what was predicted
+            points, labels, flow = observed
+            ahead = (points.astype(np.float64) + flow).astype(np.float32)
+            keep = inside(ahead)
+            if keep.any():
+                self.pending = (np.ascontiguousarray(ahead[keep]), labels[keep], np.ascontiguousarray(flow[keep]))
         dynamics_kernels.update_flow(f.field, f.blocks, f.leaf, f.index_lo, f.index_hi, self.moving,
                                      int(self.moving[0]), int(cfg.free_sample), np.float32(cfg.flow_gamma))
 
@@ -148,7 +154,7 @@ class TemporalModel:
                                            np.float32(self.config.max_mass))
 
     def take_pending(self):
-        """The last scan's moving points at x + v (points, labels), or None; they are used once."""
+        """The last scan's moving points at x + v (points, labels, flow), or None; they are used once."""
         pending, self.pending = self.pending, None
         return pending
 
@@ -162,7 +168,8 @@ class TemporalModel:
             state["temporal_flow_keys"] = keys + origin_key.astype(np.int32)
             state["temporal_flow"] = values[:, :self.num_class]  # (the scan sums are 0 between scans)
         if self.pending is not None:
-            state["temporal_pending_points"], state["temporal_pending_labels"] = self.pending
+            (state["temporal_pending_points"], state["temporal_pending_labels"],
+             state["temporal_pending_flow"]) = self.pending
         return state
 
     def restore(self, arrays: dict, origin_key, reserve) -> None:
@@ -171,7 +178,8 @@ class TemporalModel:
         self.last_time = None if last is None or not np.isfinite(float(last)) else float(last)
         if "temporal_pending_points" in arrays:
             self.pending = (np.ascontiguousarray(arrays["temporal_pending_points"], np.float32),
-                            np.ascontiguousarray(arrays["temporal_pending_labels"], np.int32))
+                            np.ascontiguousarray(arrays["temporal_pending_labels"], np.int32),
+                            np.ascontiguousarray(arrays["temporal_pending_flow"], np.float32))
         keys = arrays.get("temporal_flow_keys")
         if self.flow_grid is not None and keys is not None and len(keys):
             f = self.flow_grid

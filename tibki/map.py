@@ -214,7 +214,7 @@ class BKIMap:
             if pending is not None:  # the last scan's moving points where their flow took them
                 points, labels = np.concatenate([points, pending[0]]), np.concatenate([labels, pending[1]])
             self._scatter(points, labels)
-            temporal.update_flow(training, self._inv_res, self.resolution, self._reserve, self._inside)
+            temporal.update_flow(training, pending, self._inv_res, self.resolution, self._reserve, self._inside)
             temporal.clamp(self._grid)
         self.scans_inserted += 1
         return training.stats

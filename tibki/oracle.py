@@ -90,26 +90,32 @@ class OracleTemporalMap:
             if key in self.alpha:
                 self.alpha[key] *= np.exp(-f ** 2)
         train_points, train_labels = points, labels
-        if self.pending is not None:
-            train_points = np.concatenate([points, self.pending[0]])
-            train_labels = np.concatenate([labels, self.pending[1]])
+        propagated, self.pending = self.pending, None
+        if propagated is not None:
+            train_points = np.concatenate([points, propagated[0]])
+            train_labels = np.concatenate([labels, propagated[1]])
         keys, counts = oracle_counts(train_points, train_labels, cfg.resolution, cfg.ell, cfg.sf2, K)
         for key, row in zip(map(tuple, keys), counts):
             self.alpha[key] = self.alpha.get(key, np.zeros(K)) + row
-        self.pending = None
         if cfg.spatiotemporal:
-            self._update_flow(points, labels, np.asarray(flow, np.float64))
+            self._update_flow(points, labels, np.asarray(flow, np.float64), propagated)
         if cfg.max_mass > 0:
             for key, row in self.alpha.items():
                 if row.sum() > cfg.max_mass:
                     self.alpha[key] = row * (cfg.max_mass / row.sum())
 
-    def _update_flow(self, points, labels, flow) -> None:
+    def _update_flow(self, points, labels, flow, propagated=None) -> None:
+        """The flow step: the speeds of this scan's moving points and of the propagated ones smoothed into
+        every voxel they reach, each voxel's flow relaxed by γ; this scan's moving points moved on."""
         cfg, K = self.config, self.config.num_class
         moving = (labels > 0) & self.moving[labels]
         sums, numbers = {}, {}
-        if moving.any():
-            p, c, v = points[moving], labels[moving], flow[moving]
+        p, c, v = points[moving], labels[moving], flow[moving]
+        if propagated is not None:
+            p = np.concatenate([p, np.asarray(propagated[0], np.float64)])
+            c = np.concatenate([c, np.asarray(propagated[1], np.int64)])
+            v = np.concatenate([v, np.asarray(propagated[2], np.float64)])
+        if len(p):
             speed = np.linalg.norm(v, axis=1)
             index, keys, d = ball_pairs(p, cfg.resolution, cfg.flow_reach_m)
             weights = matern32_np(d, cfg.flow_ell, cfg.flow_sf2) * speed[index]
@@ -118,8 +124,10 @@ class OracleTemporalMap:
                 for k in classes:
                     sums.setdefault(key, np.zeros(K))[k] += w
                     numbers.setdefault(key, np.zeros(K))[k] += 1
-            if cfg.propagate:
-                self.pending = ((p + v).astype(np.float32).astype(np.float64), c)
+        if cfg.propagate and moving.any():  # only what was seen moves on
+            seen, seen_flow = points[moving], flow[moving]
+            self.pending = ((seen + seen_flow).astype(np.float32).astype(np.float64), labels[moving],
+                            seen_flow.astype(np.float32))
         for key in set(self.flow) | set(sums):
             s, n = sums.get(key, np.zeros(K)), numbers.get(key, np.zeros(K))
             speed = np.where(n > 0, s / np.maximum(n, 1), 0.0)
