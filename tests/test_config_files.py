@@ -42,6 +42,7 @@ def test_dynamic_semantic_bki_file_sets_the_scene_flow_model(tmp_path):
     assert cfg.moving_classes == [0, 1, 3] and (cfg.flow_ell, cfg.flow_sf2) == (2.5, 100)
     assert "input_data_prefix" in layered.not_used
     assert not {"moving_classes", "flow_ell", "flow_sf2", "spatiotemporal"} & set(layered.not_used)
+    assert any("flow_sf2 100" in line and "D-BKI's scale" in line for line in layered.messages())
 
 
 def test_later_files_win_and_own_files_keep_tibki_defaults(tmp_path):

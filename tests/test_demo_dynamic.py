@@ -5,7 +5,6 @@ import pytest
 from typer.testing import CliRunner
 
 from tibki.cli import app
-from tibki.demo_dynamic import NO_ENGINE, dynamic_engine_available
 from tibki.evaluation.experiment import octomap_available
 from without_open3d import run_cli_without_open3d
 
@@ -34,7 +33,6 @@ def test_dynamic_demo_writes_its_files_and_static_bki_leaves_a_trail(dynamic_dem
         assert results["octomap"]["ghosts"] < bki["ghosts"] and results["octomap"]["static_auc"] < bki["static_auc"]
 
 
-@pytest.mark.skipif(not dynamic_engine_available(), reason="no D-BKI engine in this tibki (issue 16)")
 def test_dbki_and_forgetting_remove_the_trail_and_keep_the_static_scene(dynamic_demo):
     results = dynamic_demo[2]["results"]
     bki, dbki, forgetting = results["bki"], results["d-bki"], results["forgetting"]
@@ -42,13 +40,6 @@ def test_dbki_and_forgetting_remove_the_trail_and_keep_the_static_scene(dynamic_
     assert dbki["moving_iou"] > bki["moving_iou"]
     assert dbki["static_auc"] > bki["static_auc"] - 0.005   # issue 16: the static scene must not get worse
     assert forgetting["ghosts"] < bki["ghosts"]
-
-
-@pytest.mark.skipif(dynamic_engine_available(), reason="the D-BKI engine is there: its maps run")
-def test_without_the_engine_dbki_and_forgetting_say_why_they_are_skipped(dynamic_demo):
-    _, stdout, summary = dynamic_demo
-    assert summary["results"]["d-bki"] == {"skipped": NO_ENGINE} == summary["results"]["forgetting"]
-    assert "d-bki" in stdout and "no scene-flow model" in stdout
 
 
 def test_unknown_world_lists_dynamic(tmp_path):

@@ -45,9 +45,9 @@ DYNAMIC = dict(resolution=0.1, ell=0.25, sf2=1.3, spatiotemporal=True, flow_ell=
 
 
 @pytest.mark.parametrize("dim, num_class, layout, options", [
-    (3, 4, "auto", dict(moving_classes=[0, 3])),
-    (3, 4, "hashed", dict(moving_classes=[0, 3])),
-    (2, 3, "auto", dict(moving_classes=[2], free_sample=False)),
+    (3, 4, "auto", dict(moving_classes=[0, 3], propagate=True)),
+    (3, 4, "hashed", dict(moving_classes=[0, 3], propagate=True)),
+    (2, 3, "auto", dict(moving_classes=[2], free_sample=False, propagate=True)),
     (3, 4, "dense", dict(moving_classes=[3], extent=[6.0, 6.0, 6.0])),
     (3, 4, "auto", dict(moving_classes=[0, 3], propagate=False, forget_half_life=4.0, max_mass=6.0)),
 ])
@@ -67,7 +67,8 @@ def test_scene_flow_model_matches_oracle_over_scans(make_map, rng, dim, num_clas
 
 
 def test_hand_worked_flow_decay_and_relaxation(make_map):
-    cfg = MapConfig(num_class=3, **{**DYNAMIC, "ds_resolution": 0.0}, moving_classes=[2], flow_gamma=0.75)
+    cfg = MapConfig(num_class=3, **{**DYNAMIC, "ds_resolution": 0.0}, moving_classes=[2], flow_gamma=0.75,
+                    propagate=True)
     m = make_map(cfg)
     point, v = np.array([[0.05, 0.05, 0.05]]), np.array([[0.3, 0.0, 0.4]])  # |v| = 0.5, at a voxel centre
     m.insert_training(point, [2])  # mass before the scene-flow scans: α_2 = σ0 at the centre
@@ -203,7 +204,7 @@ def test_a_saved_temporal_map_goes_on_as_if_never_saved(make_map, rng, tmp_path)
     from tibki import BKIMap
 
     cfg = MapConfig(num_class=4, **{**DYNAMIC, "moving_classes": [0, 3], "forget_half_life": 5.0,
-                                    "forget_unit": "seconds"})
+                                    "forget_unit": "seconds", "propagate": True})
     kept = make_map(cfg)
     scans = [moving_scene(rng, 3, step, 4, [0.1, 0.05, 0.0]) for step in range(3)]
     for step, (points, labels, flow) in enumerate(scans[:2]):

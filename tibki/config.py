@@ -62,15 +62,16 @@ class MapConfig:
             doubles when full, except while a view() of the map exists (its kernels hold the fields).
         spatiotemporal: D-BKI's scene-flow model: every scan brings each point's flow (metres per
             scan interval); each voxel keeps a flow magnitude f_k per class, its α_k decay by
-            exp(−f_k²) before each scan, and the last scan's moving points are propagated.
+            exp(−f_k²) before each scan (see tibki/dynamics.py).
         moving_classes: the dynamic class ids (D-BKI's name); 0 listed means free space is depleted
             too, and the static classes take the moving points' flow so that they are depleted too.
-        flow_ell, flow_sf2: length scale (m) and σ0 of the Matérn-3/2 kernel that smooths the speeds.
+        flow_ell, flow_sf2: length scale (m) and σ0 of the Matérn-3/2 kernel that smooths the speeds
+            (D-BKI's code: 0.2 and 0.2, on another scale; tibki's defaults are measured: README).
         flow_reach: the flow kernel reaches voxels within this many metres (−1: ell).
         flow_gamma: D-BKI's γ: a voxel's flow becomes γ·v̄ + (1 − γ)·f each scan.
         free_sample: false keeps free space's flow at 0 (D-BKI's flag of that name).
-        propagate: add the last scan's moving points again at x + flow (the paper's propagation;
-            D-BKI's code never runs it: false reproduces that).
+        propagate: add the last scan's moving points again at x + flow (the paper's propagation; D-BKI's
+            code never runs it; off by default, as measured on the dynamic demo: README).
         forget_half_life: observed mass decays towards the prior with this half-life (0 = off).
         forget_unit: what forget_half_life counts: "scans", or "seconds" of insert_scan's time=.
         max_mass: clamp each voxel's observed mass Σα to at most this (0 = off), as OctoMap clamps.
@@ -102,12 +103,12 @@ class MapConfig:
     pool_blocks: int = 0
     spatiotemporal: bool = False
     moving_classes: Optional[list] = None
-    flow_ell: float = 0.2
-    flow_sf2: float = 0.2
+    flow_ell: float = 0.5
+    flow_sf2: float = 16.0
     flow_reach: float = -1.0
     flow_gamma: float = 0.75
     free_sample: bool = True
-    propagate: bool = True
+    propagate: bool = False
     forget_half_life: float = 0.0
     forget_unit: str = "scans"
     max_mass: float = 0.0

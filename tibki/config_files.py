@@ -99,6 +99,11 @@ def layer_configs(paths, base: MapConfig = None) -> LayeredConfig:
                 notes.append(f"config: {', '.join(ignored)} read and not applied: semantic BKI's state rule "
                              f"(the class of largest α) uses no threshold; pass --var-thresh to make uncertain "
                              f"voxels unknown")
+    if dbki and "flow_sf2" in merged:
+        notes.append(f"config: flow_sf2 {merged['flow_sf2']} from '{origin['flow_sf2']}' is on D-BKI's scale, where "
+                     f"a voxel's smoothed speed is divided by every training point near its block; tibki divides by "
+                     f"the moving points that reach the voxel, so the same value decays far faster (tibki's default, "
+                     f"measured: {MapConfig().flow_sf2:g}); pass --flow-sf2 to set it")
     known = set(values)
     unknown = sorted(set(fields) - known)
     if unknown:

@@ -4,7 +4,6 @@ scan time against the exact moving world (tibki.evaluation.dynamic): ghost voxel
 objects' IoU at their current place, and the static scene's AUC and IoU. Writes metrics.json,
 world.json and topdown.png (the last scan time seen from above, maps beside the truth).
 """
-import inspect
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,18 +15,11 @@ from .fileio import write_json
 
 BKI, DBKI, FORGETTING = "bki", "d-bki", "forgetting"
 FORGET_HALF_LIFE = 2.0  # scans
-# D-BKI's flow kernel for this street (flows in metres per scan: cars 2, pedestrians 0.3 at full size).
-# A voxel's flow is about flow_sf2 · (mean Matérn weight) · |v|, and its counts decay by exp(−f²):
-# at D-BKI's own σ0 = 0.2 the flows stay below 0.3, hardly anything decays, and propagation's mass
-# (propagated points feed no flow) leaves more ghosts than static BKI (full size: 16,262 against
-# 10,119). σ0 = 16 and ℓ = 0.5 m without propagation remove 96 % of them at full size, 92 % tiny.
-DBKI_PARAMETERS = {"flow_sf2": 16.0, "flow_ell": 0.5, "propagate": False}
+# D-BKI runs with tibki's defaults, which were chosen on this street (README, Dynamic scenes).
 COLUMN_LO, COLUMN_HI = 0.3, 1.8  # metres: topdown.png shows the voxels between, above the road up to the cars' tops
 SHOWN_ACROSS = 13.0     # metres either side of the street's axis in topdown.png (the buildings' backs)
 LABEL_CONFUSION = 0.05  # the share of points whose class is wrong (a segmentation network's mistakes)
 CONFIG_FIELDS = ("num_class", "spatiotemporal", "moving_classes", "flow_sf2", "flow_ell", "propagate", "forget_half_life")
-NO_ENGINE = ("skipped: this tibki has no scene-flow model or forgetting yet (BKIMap.insert_scan takes no "
-             "flow=); the D-BKI engine of issue 16 provides them")
 
 
 @dataclass
@@ -44,18 +36,11 @@ DYNAMIC_SIZES = {"full": DynamicDemoSize(scans=20, beams=32, azimuths=1024, scan
                  "tiny": DynamicDemoSize(scans=6, beams=16, azimuths=360, scan_period=0.5)}
 
 
-def dynamic_engine_available() -> bool:
-    """Whether this tibki's maps take scene flow (and so forget, too): the D-BKI engine."""
-    from .map import BKIMap
-
-    return "flow" in inspect.signature(BKIMap.insert_scan).parameters
-
-
 def dynamic_demo_configs(max_range: float, num_class: int, moving_classes) -> dict:
     """The tibki maps the demo fuses: static semantic BKI, D-BKI (moving classes and free space
     depleted by the flow) and forgetting (no flow; every count decays with a half-life in scans)."""
     base = MapConfig(max_range=max_range, num_class=num_class)
-    return {BKI: base, DBKI: base.replace(spatiotemporal=True, moving_classes=[0, *moving_classes], **DBKI_PARAMETERS),
+    return {BKI: base, DBKI: base.replace(spatiotemporal=True, moving_classes=[0, *moving_classes]),
             FORGETTING: base.replace(forget_half_life=FORGET_HALF_LIFE)}
 
 
@@ -84,13 +69,8 @@ def run_dynamic_demo(outdir, size: str = "full", seed: int = 0, octomap: bool = 
     world.save(outdir / "world.json")
 
     configs = dynamic_demo_configs(lidar.max_range, world.num_classes, sim.MOVING_CLASSES)
-    engine = dynamic_engine_available()
-    runs, skipped = [], {}
+    runs = []
     for name, config in configs.items():
-        if name != BKI and not engine:
-            skipped[name] = NO_ENGINE
-            echo(f"  {name:<12} {NO_ENGINE}")
-            continue
         runs.append(experiment.fuse_bki(scans, config, name))
         echo(f"  fused {name:<12} {runs[-1].seconds:6.2f} s")
     if octomap and experiment.octomap_available():
@@ -106,7 +86,6 @@ def run_dynamic_demo(outdir, size: str = "full", seed: int = 0, octomap: bool = 
                             seen_now=scans[-1].points)
     for run in runs:
         results[run.name]["seconds_fuse"] = run.seconds
-    results.update({name: {"skipped": why} for name, why in skipped.items()})
     seconds_score = time.perf_counter() - start
     _topdown(runs, world, times[-1], resolution, outdir / "topdown.png")
 
