@@ -129,13 +129,31 @@ def scatter_counting(counts: ti.template(), address: ti.template(), points: Poin
 
 @ti.kernel
 def add_voxel_counts(counts: ti.template(), address: ti.template(), keys: ti.types.ndarray(dtype=ti.i32, ndim=2),
-                     values: ti.types.ndarray(dtype=ti.f32, ndim=2), key_lo: Keys):
-    """Add values[m, c] to channel c of voxel keys[m] (merge and load); zero values activate nothing."""
+                     values: ti.types.ndarray(dtype=ti.f32, ndim=2), key_lo: Keys, keys_lo: Keys, keys_hi: Keys,
+                     rejected: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+    """Add values[m, c] to channel c of voxel keys[m] (merge and load); zero values activate nothing.
+
+    A value that is negative or not finite, or a key outside the grid's [keys_lo, keys_hi), is not
+    added: rejected[0] counts the values, rejected[1] the keys (per channel); rejected[2] counts the
+    rows with positive mass (a loaded map holds that many voxels unless a key came twice)."""
     dim = ti.static(len(counts.shape) - 1)
     for m, c in ti.ndrange(keys.shape[0], values.shape[1]):
         v = values[m, c]
-        if v != 0.0:
-            I = ti.Vector([0] * dim)
-            for a in ti.static(range(dim)):
-                I[a] = keys[m, a] - key_lo[a]
+        I = ti.Vector([0] * dim)
+        inside = True
+        for a in ti.static(range(dim)):
+            inside = inside and keys_lo[a] <= keys[m, a] and keys[m, a] < keys_hi[a]
+            I[a] = keys[m, a] - key_lo[a]
+        # not finite: all exponent bits set (read from the bits: fast math may fold NaN comparisons away)
+        if (ti.bit_cast(v, ti.i32) & 0x7F800000) == 0x7F800000 or v < 0.0:
+            ti.atomic_add(rejected[0], 1)
+        elif not inside:
+            ti.atomic_add(rejected[1], 1)
+        elif v != 0.0:
             deposit(counts, address, I, c, v)
+            first = True  # the row's first positive channel counts the row
+            for earlier in range(c):
+                if values[m, earlier] > 0.0:
+                    first = False
+            if first:
+                ti.atomic_add(rejected[2], 1)

@@ -90,6 +90,9 @@ def test_duplicate_voxel_keys_are_refused(tmp_path):
     mapfile.save_counts(path, MapConfig(), keys, np.ones((4, 2), np.float32))
     with pytest.raises(MapFileError, match=r"twice.npz.*1 voxel key\(s\) more than once, e.g. \[4, 5, 6\]"):
         mapfile.read_map_file(path)
+    # BKIMap.load finds it from the built map (fewer voxels than rows with mass), then names it the same way
+    with pytest.raises(MapFileError, match=r"twice.npz.*1 voxel key\(s\) more than once, e.g. \[4, 5, 6\]"):
+        tibki.BKIMap.load(path)
     mapfile.save_counts(path, MapConfig(), keys[:3], np.ones((3, 2), np.float32))
     assert len(mapfile.read_map_file(path)["keys"]) == 3
     far = 1 << 22  # beyond what one int64 packs: the row-wise check
@@ -289,6 +292,11 @@ def test_from_counts_builds_the_map_its_counts_describe(make_map, tmp_path):
         m.destroy()
     with pytest.raises(tibki.ScanError, match="non-negative"):
         tibki.BKIMap.from_counts(cfg, keys, -counts)
+    for bad in (np.nan, np.inf):  # the kernel checks what it adds on load: each bad value is refused
+        with pytest.raises(tibki.ScanError, match="1 count.*not finite"):
+            tibki.BKIMap.from_counts(cfg, keys, np.where(counts == 4.0, bad, counts).astype(np.float32))
+    with pytest.raises(tibki.ExtentError, match="outside this map's key range"):
+        tibki.BKIMap.from_counts(cfg, keys + np.array([10 ** 6, 0, 0], np.int32), counts)
     with pytest.raises(tibki.ScanError, match=r"keys \(M, 3\) and counts \(M, 3\) expected"):
         tibki.BKIMap.from_counts(cfg, np.zeros((0, 2), np.int32), np.zeros((0, 3), np.float32))
 

@@ -187,7 +187,13 @@ class TemporalModel:
             values = np.zeros((len(local), 3 * self.num_class), np.float32)
             values[:, :self.num_class] = arrays["temporal_flow"]
             reserve(lambda lo, leaf: unique_blocks((local - lo) // leaf), f)
-            scatter_kernels.add_voxel_counts(f.field, f.address, local, values, f.field_key_lo)
+            rejected = np.zeros(3, np.int32)
+            lo = np.asarray(f.key_lo, np.int32)
+            scatter_kernels.add_voxel_counts(f.field, f.address, local, values, f.field_key_lo, lo,
+                                             lo + np.array(f.shape, np.int32), rejected)
+            if rejected[:2].any():
+                raise ScanError(f"the stored flow holds {int(rejected[0])} bad value(s) and {int(rejected[1])} "
+                                f"key(s) outside the map")
 
     def flow_at(self, local_keys: np.ndarray) -> np.ndarray:
         """(M, K) flow magnitudes of the voxels at local keys (M, dim)."""

@@ -450,30 +450,51 @@ class BKIMap:
         self.training_inserted += other.training_inserted
 
     def add_counts(self, keys, counts) -> None:
-        """Add raw pseudocounts (M, K) at integer world voxel keys (M, dim), floor(x / resolution)."""
+        """Add raw pseudocounts (M, K) at integer world voxel keys (M, dim), floor(x / resolution); on bad
+        input (shapes, counts not finite and non-negative, keys outside the map) nothing is added."""
         self._require_alive()
+        keys, counts = self._counts_rows(keys, counts)
+        if not len(keys):
+            return
+        # (reductions, not element-wise masks: a map passes through here a chunk at a time)
+        # a NaN makes the minimum NaN, and an inf the float64 sum; float32 values cannot overflow it
+        if not counts.min() >= 0 or not np.isfinite(counts.sum(dtype=np.float64)):
+            raise ScanError("counts must be finite and non-negative")
+        hi = np.array(self._grid.shape) + self._key_lo
+        local_min, local_max = keys.min(axis=0).astype(np.int64), keys.max(axis=0).astype(np.int64)
+        if np.any(local_min < self._key_lo) or np.any(local_max >= hi):
+            raise self._outside_error()
+        self._add_rows(keys, counts)
+
+    def _counts_rows(self, keys, counts):
+        """(local keys int32, counts float32) of rows of world keys and counts; ScanError on wrong shapes,
+        ExtentError on keys beyond int32 in the local frame."""
         keys = np.asarray(keys)
         counts = np.ascontiguousarray(counts, dtype=np.float32)
         if keys.ndim != 2 or keys.shape[1] != self.dim or counts.shape != (len(keys), self.num_class):
             raise ScanError(f"keys (M, {self.dim}) and counts (M, {self.num_class}) expected, got "
                             f"{keys.shape} and {counts.shape}")
-        if not len(keys):
-            return
-        # (reductions, not element-wise masks: a loaded map passes through here a chunk at a time)
-        # a NaN makes the minimum NaN, and an inf the float64 sum; float32 values cannot overflow it
-        if not counts.min() >= 0 or not np.isfinite(counts.sum(dtype=np.float64)):
-            raise ScanError("counts must be finite and non-negative")
         if keys.dtype == np.int32 and not self._origin_key.any():
-            local = keys  # world keys are local keys: no copy
-        else:
-            local = keys.astype(np.int64) - self._origin_key
+            return np.ascontiguousarray(keys), counts  # world keys are local keys: no copy
+        local = keys.astype(np.int64) - self._origin_key
+        if len(local) and (local.min() < -2 ** 31 or local.max() >= 2 ** 31):
+            raise self._outside_error()
+        return np.ascontiguousarray(local, dtype=np.int32), counts
+
+    def _outside_error(self) -> ExtentError:
         hi = self._key_lo + np.array(self._grid.shape)
-        if np.any(local.min(axis=0) < self._key_lo) or np.any(local.max(axis=0) >= hi):
-            raise ExtentError(f"voxel keys outside this map's key range {self.key_lo.tolist()} … "
-                              f"{(hi - 1 + self._origin_key).tolist()}")
-        keys = np.ascontiguousarray(local, dtype=np.int32)
+        return ExtentError(f"voxel keys outside this map's key range {self.key_lo.tolist()} … "
+                           f"{(hi - 1 + self._origin_key).tolist()}")
+
+    def _add_rows(self, keys, counts) -> np.ndarray:
+        """Add rows of local keys and counts; rows the kernel rejects (bad values, keys outside the grid)
+        are not added and are counted: (values rejected, keys rejected, rows with positive mass)."""
         self._reserve(lambda lo, leaf: unique_blocks((keys[np.any(counts != 0, axis=1)] - lo) // leaf))
-        scatter_kernels.add_voxel_counts(self._grid.field, self._grid.address, keys, counts, self._field_key_lo)
+        rejected = np.zeros(3, np.int32)
+        lo = np.asarray(self._key_lo, np.int32)
+        scatter_kernels.add_voxel_counts(self._grid.field, self._grid.address, keys, counts, self._field_key_lo, lo,
+                                         lo + np.array(self._grid.shape, np.int32), rejected)
+        return rejected
 
     # --- files ----------------------------------------------------------------------
     def extract_counts(self):
@@ -481,7 +502,8 @@ class BKIMap:
         extraction order: what a map file stores, without extract()'s posterior tables."""
         self._require_alive()
         keys, counts, _, _ = self._grid.compact(self._field_key_lo)
-        keys += self._origin_key.astype(np.int32)  # world keys (they fit int32: checked in __init__)
+        if self._origin_key.any():
+            keys += self._origin_key.astype(np.int32)  # world keys (they fit int32: checked in __init__)
         return keys, counts
 
     def save(self, path, progress=None) -> None:
@@ -491,18 +513,26 @@ class BKIMap:
         keys, counts = self.extract_counts()
         extra = self._temporal.state(self._origin_key) if self._temporal is not None else None
         save_counts(path, self.config, keys, counts, self.scans_inserted, *self.training_points(), progress=progress,
-                    extra=extra, row_blocks=(self._grid.leaf, self.field_key_lo))
+                    extra=extra, row_blocks=(self._grid.leaf, self.field_key_lo), compacted=True)
 
     @classmethod
     def load(cls, path, progress=None) -> "BKIMap":
         """Read a map written by save() (Taichi must be initialised); progress(done, total, stage) as it goes."""
-        from .mapfile import read_map_file
+        from .errors import MapFileError
+        from .mapfile import read_map_file, refuse_duplicate_keys
 
-        arrays = read_map_file(path, progress)
+        arrays = read_map_file(path, progress, check_duplicates=False)  # checked below, on the built map
         training = arrays.get("training_points"), arrays.get("training_labels")
-        bki_map = cls.from_counts(arrays["config"], arrays["keys"], arrays["counts"],
-                                  int(arrays.get("scans_inserted", 0)), None if training[0] is None else training,
-                                  progress=progress)
+        keys, counts = arrays["keys"], arrays["counts"]
+        bki_map, rows_with_mass = cls._built_from_counts(arrays["config"], keys, counts,
+                                                         int(arrays.get("scans_inserted", 0)),
+                                                         None if training[0] is None else training, progress=progress)
+        # A key stored twice would have its rows summed: then the map holds fewer voxels than rows with
+        # mass. One count of the built map instead of a pass over the file's keys.
+        if bki_map.num_observed() != rows_with_mass:
+            bki_map.destroy()
+            refuse_duplicate_keys(path, keys)
+            raise MapFileError(f"'{path}' does not hold the voxels its rows describe")
         if bki_map._temporal is not None:  # the flow, the points to propagate and the time of the last scan
             try:
                 bki_map._temporal.restore(arrays, bki_map._origin_key, bki_map._reserve)
@@ -517,14 +547,29 @@ class BKIMap:
         """A new map holding raw pseudocounts (M, K) at world voxel keys (M, dim): a loaded file, a merge.
 
         training: the kept (points (N, dim) in world coordinates, labels (N,)), used when
-        config.keep_training. Rows go in a chunk at a time, so the checks' temporaries stay small;
+        config.keep_training. Rows go in a chunk at a time, so the temporaries stay small;
         progress(rows_done, rows_total, "inserting") after each chunk."""
+        return cls._built_from_counts(config, keys, counts, scans_inserted, training, training_inserted, progress)[0]
+
+    @classmethod
+    def _built_from_counts(cls, config, keys, counts, scans_inserted=0, training=None, training_inserted=0,
+                           progress=None) -> tuple:
+        """(from_counts' map, how many rows had positive mass)."""
         bki_map = cls(config)
+        rows_with_mass = 0
         try:
             keys, counts = np.asarray(keys), np.asarray(counts)
-            step = 1 << 18  # rows per add_counts: its checks' temporaries stay ~15 MB
-            for start in range(0, max(len(keys), 1), step):  # once at least: add_counts checks the shapes
-                bki_map.add_counts(keys[start:start + step], counts[start:start + step])
+            step = 1 << 18  # rows per chunk: the temporaries stay ~15 MB
+            for start in range(0, max(len(keys), 1), step):  # once at least: the shapes are checked
+                # the kernel checks the rows it adds (the map is thrown away if one is bad): no host pass
+                rejected = bki_map._add_rows(*bki_map._counts_rows(keys[start:start + step],
+                                                                   counts[start:start + step]))
+                if rejected[0]:
+                    raise ScanError(f"{int(rejected[0])} count(s) are negative or not finite: counts must be finite "
+                                    f"and non-negative")
+                if rejected[1]:
+                    raise bki_map._outside_error()
+                rows_with_mass += int(rejected[2])
                 if progress is not None:
                     progress(min(start + step, len(keys)), len(keys), "inserting")
         except BaseException:
@@ -534,7 +579,7 @@ class BKIMap:
         if training is not None and bki_map.config.keep_training and len(training[0]):
             points = (np.asarray(training[0], np.float64) - bki_map.origin_m).astype(np.float32)  # local frame
             bki_map._training = [(points, np.asarray(training[1], np.int32))]
-        return bki_map
+        return bki_map, rows_with_mass
 
     def stats(self) -> dict:
         """Layout and size: observed voxels, active blocks and the bytes they hold."""

@@ -24,14 +24,16 @@ CHUNK_BYTES = 4 << 20  # rows are gathered and written this many bytes at a time
 
 
 def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_points=None, training_labels=None,
-                progress=None, extra: dict = None, row_blocks=None) -> None:
+                progress=None, extra: dict = None, row_blocks=None, compacted: bool = False) -> None:
     """Write a map file from its parts: config, voxel keys (M, dim), raw counts (M, K), atomically;
     extra: further named arrays, stored as they are (a temporal map's state: BKIMap.temporal_state).
 
     row_blocks (leaf, offset (dim,)): the rows come in block-major order, as a map's compaction gives
     them (blocks of leaf voxels aligned at offset, sorted, each row-major): checked in one pass and
     kept as they are, with the order recorded so that loading checks for duplicates in one pass too.
-    Otherwise, or when the check fails, rows are written in lexicographic key order.
+    Otherwise, or when the check fails, rows are written in lexicographic key order. compacted: the
+    rows are a map's own compaction, block-major by construction, so save skips the check (load
+    still makes it, and sorts to look for duplicates if it fails).
 
     Rows are written in lexicographic key order (what read_map_file's duplicate check expects),
     streamed: memory beyond keys and counts is their sort order and one chunk. progress, when
@@ -42,7 +44,7 @@ def save_counts(path, config, keys, counts, scans_inserted: int = 0, training_po
     labels = np.zeros(0, np.int32) if training_labels is None else np.asarray(training_labels)
     small = dict(format=np.array(FORMAT_NAME), version=np.array(FORMAT_VERSION),
                  config=np.array(config.to_yaml()), scans_inserted=np.array(scans_inserted))
-    if row_blocks is not None and _block_major(keys, *row_blocks):
+    if row_blocks is not None and (compacted or _block_major(keys, *row_blocks)):
         order = None
         small["row_blocks"] = np.array([row_blocks[0], *row_blocks[1]], np.int64)
     else:
@@ -102,8 +104,9 @@ def _write_member(archive, name: str, array, order, advance) -> None:
             advance(rows.nbytes)
 
 
-def read_map_file(path, progress=None) -> dict:
-    """The arrays of a map file, checked for format, version and shapes.
+def read_map_file(path, progress=None, check_duplicates: bool = True) -> dict:
+    """The arrays of a map file, checked for format, version, shapes and (unless the caller checks
+    them itself, as BKIMap.load does) keys stored twice.
 
     progress, when given, is called as progress(bytes_read, file_bytes, "reading") after each array."""
     path = Path(path)
@@ -138,7 +141,8 @@ def read_map_file(path, progress=None) -> dict:
     if keys.ndim != 2 or keys.shape[1] != cfg.dim or counts.shape != (len(keys), cfg.num_class):
         raise MapFileError(f"'{path}': keys {keys.shape} and counts {counts.shape} do not fit a "
                            f"{cfg.dim}-D map of {cfg.num_class} classes")
-    _refuse_duplicate_keys(path, keys, arrays.get("row_blocks"))
+    if check_duplicates:
+        refuse_duplicate_keys(path, keys, arrays.get("row_blocks"))
     return arrays
 
 
@@ -174,7 +178,7 @@ def _block_major(keys, leaf: int, offset) -> bool:
     return True
 
 
-def _refuse_duplicate_keys(path, keys, row_blocks=None) -> None:
+def refuse_duplicate_keys(path, keys, row_blocks=None) -> None:
     """A voxel stored twice would have its counts summed on load: refuse the file instead."""
     if len(keys) < 2:
         return
