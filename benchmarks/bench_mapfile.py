@@ -2,18 +2,20 @@
 against the old save (extract().sorted() + np.savez_compressed), and the codecs one could use.
 
 Builds a map from simulated 64×2048 LiDAR scans in a large box world (tibki.synthetic), then
-  - save: BKIMap.save (keys+counts extraction, sorted, streamed as stored .npz members),
-  - load: BKIMap.load (read + BKIMap.from_counts),
+  - save: BKIMap.save (keys+counts compaction in block-major order, streamed as stored .npz members),
+  - load: BKIMap.load (read + BKIMap.from_counts); then --repeats rounds of save and load
+    alternated, timed without tracemalloc (best and median MB/s),
   - old save: the previous version's way, extract().sorted() then np.savez_compressed (--no-old skips it),
   - codecs: compression speed and ratio of the sorted keys (raw and delta-encoded) and counts with
     zlib 1 / 6 and, when installed, zstd (backports.zstd or zstandard) and lz4.
 Peak memory is tracemalloc's peak of Python/numpy allocations during the call (Taichi's own grid
 is not counted), as a multiple of the map bytes.
 
-    python benchmarks/bench_mapfile.py [--tiny] [--scans 1] [--num-class 2,5] [--range 40] [--no-old] [--json out.json]
+    python benchmarks/bench_mapfile.py [--tiny] [--scans 1] [--num-class 2,5] [--range 40] [--no-old] [--repeats 3] [--json out.json]
 """
 import argparse
 import json
+import statistics
 import tempfile
 import time
 import tracemalloc
@@ -140,6 +142,20 @@ def measure(options, num_class: int, beams: int, azimuths: int, scans: int, max_
                 loaded.destroy()
             result.update(load_s=round(seconds, 3), load_MB_per_s=round(mb / seconds, 1),
                           load_peak_x_map=round(peak / map_bytes, 2), load_same_voxels=same)
+            # timing rounds without tracemalloc, save and load alternated: min and median
+            saves, loads = [], []
+            for _ in range(options.repeats):
+                start = time.perf_counter()
+                bki_map.save(path)
+                saves.append(time.perf_counter() - start)
+                start = time.perf_counter()
+                tibki.BKIMap.load(path).destroy()
+                loads.append(time.perf_counter() - start)
+            if saves:
+                result.update(rounds=len(saves), save_MB_per_s_best=round(mb / min(saves), 1),
+                              save_MB_per_s_median=round(mb / statistics.median(saves), 1),
+                              load_MB_per_s_best=round(mb / min(loads), 1),
+                              load_MB_per_s_median=round(mb / statistics.median(loads), 1))
             if not options.no_old:
                 old = Path(folder) / "old.npz"
                 _, seconds, peak = measured(lambda: old_save(bki_map, old))
@@ -180,6 +196,7 @@ def main(args=None) -> dict:
     parser.add_argument("--num-class", default="2,5", help="comma-separated class counts, one map each")
     parser.add_argument("--range", type=float, default=40.0, help="LiDAR range and world half-size, m")
     parser.add_argument("--no-old", action="store_true", help="skip the old savez_compressed save (slow)")
+    parser.add_argument("--repeats", type=int, default=3, help="timing rounds of save and load (min, median)")
     parser.add_argument("--arch", default="cpu")
     parser.add_argument("--json", type=Path, default=None)
     options = parser.parse_args(args)
