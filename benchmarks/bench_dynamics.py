@@ -27,7 +27,7 @@ def simulated_scans(tiny: bool):
     from tibki import sim
 
     world = sim.make_world("default", 0)
-    beams, azimuths, count = (32, 1024, 4) if tiny else (64, 2048, 6)
+    beams, azimuths, count = (16, 512, 2) if tiny else (64, 2048, 6)
     lidar = sim.Lidar(beams=beams, azimuths=azimuths)
     scans = sim.simulate(world, lidar, sim.loop_trajectory(world, count, fraction=0.25), seed=0)
     moving = [sim.world.BOX, sim.world.SPHERE]
