@@ -194,6 +194,7 @@ def test_bad_flow_is_refused_or_dropped_and_the_map_is_unchanged(make_map, rng):
     (dict(forget_unit="hours"), "forget_unit"),
     (dict(max_mass=-1.0), "max_mass"),
     (dict(kernel="counting"), "spatiotemporal.*sparse"),
+    (dict(keep_training=True), "keep_training.*temporal"),
 ])
 def test_bad_dynamic_config_names_the_field(changes, match):
     with pytest.raises(ConfigError, match=match):

@@ -198,6 +198,10 @@ class MapConfig:
                     raise ConfigError(f"config field 'moving_classes' holds {c!r}: class ids must be integers in "
                                       f"0 … {self.num_class - 1} (num_class = {self.num_class})")
             self.moving_classes = sorted(set(int(c) for c in self.moving_classes))
+        if self.keep_training and (self.spatiotemporal or self.forget_half_life > 0 or self.max_mass > 0):
+            raise ConfigError("config field 'keep_training' cannot go with a temporal model (spatiotemporal, "
+                              "forget_half_life, max_mass): continuous queries sum the kept training points and "
+                              "cannot follow the model's decay")
         if self.spatiotemporal and self.kernel != "sparse":
             raise ConfigError("config field 'spatiotemporal' needs kernel 'sparse': the scene-flow model smooths "
                               "flow with kernels (the counting model has none)")
