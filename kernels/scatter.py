@@ -151,9 +151,10 @@ def add_voxel_counts(counts: ti.template(), address: ti.template(), keys: ti.typ
             ti.atomic_add(rejected[1], 1)
         elif v != 0.0:
             deposit(counts, address, I, c, v)
-            first = True  # the row's first positive channel counts the row
-            for earlier in range(c):
-                if values[m, earlier] > 0.0:
-                    first = False
-            if first:
+        if c == 0:  # one thread per row counts the row when it has mass (a bad row fails the load anyway)
+            mass = False
+            for k in range(values.shape[1]):
+                if values[m, k] > 0.0:
+                    mass = True
+            if mass:
                 ti.atomic_add(rejected[2], 1)

@@ -55,7 +55,7 @@ class TemporalModel:
         moving = np.zeros(self.num_class, np.int32)
         moving[list(config.moving_classes or [])] = 1
         self.moving = moving
-        self.pending = None  # (points, labels) of the last scan's moving points at x + v
+        self.pending = None  # (points, labels, flow) of the last scan's moving points at x + v
         self.last_time = None
 
     def destroy(self) -> None:
@@ -87,7 +87,7 @@ class TemporalModel:
         return 0.5 ** (elapsed / cfg.forget_half_life)
 
     def predict(self, counts_grid, counts_key_lo, time) -> None:
-        """Forgetting and the flow decay, before the scan's mass goes in."""
+        """Forgetting and the flow decay, before the scan's mass goes in; a bad time raises first."""
         factor = self.forget_factor(time)
         if time is not None:
             self.last_time = float(time)
@@ -102,7 +102,7 @@ class TemporalModel:
 
     # --- after the update ------------------------------------------------------------------
     def moving_points(self, training):
-        """(points, labels, speeds) of the training set's points of moving classes ≥ 1 (free samples never move)."""
+        """(points, labels, flow) of the training set's points of moving classes ≥ 1 (free samples never move)."""
         if self.flow_grid is None or training.flow is None or len(training.points) == 0:
             return None
         moving = (training.labels > 0) & (self.moving[training.labels] != 0)

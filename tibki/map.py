@@ -207,8 +207,7 @@ class BKIMap:
         if temporal is None:
             self._scatter(training.points, training.labels)
         else:
-            temporal.forget_factor(time)  # checks time before anything changes
-            temporal.predict(self._grid, self._field_key_lo, time)
+            temporal.predict(self._grid, self._field_key_lo, time)  # checks time before it changes anything
             pending = temporal.take_pending()
             points, labels = training.points, training.labels
             if pending is not None:  # the last scan's moving points where their flow took them
@@ -224,11 +223,9 @@ class BKIMap:
         self._require_alive()
         local = self.to_local(as_points(points, self.dim, "query points"))
         keys = np.floor(local / self.resolution).astype(np.int64)
-        if self._temporal is None:
-            return np.zeros((len(keys), self.num_class), np.float32)
-        inside = np.all((keys >= self._key_lo) & (keys < self._key_lo + np.array(self._grid.shape)), axis=1)
         out = np.zeros((len(keys), self.num_class), np.float32)
-        if inside.any():
+        inside = np.all((keys >= self._key_lo) & (keys < self._key_lo + np.array(self._grid.shape)), axis=1)
+        if self._temporal is not None and inside.any():
             out[inside] = self._temporal.flow_at(keys[inside])
         return out
 
