@@ -15,12 +15,16 @@ from .scatter import Keys
 
 
 @ti.func
-def _voxel_mass(counts: ti.template(), I):
+def _observed(counts: ti.template(), I):
+    """Whether the voxel at I holds kernel mass: a channel above 0 (counts are never negative).
+    Stops at the first such channel, usually the first: most voxels of a map are seen free."""
     num_class = ti.static(counts.shape[len(counts.shape) - 1])
-    mass = ti.cast(0.0, ti.f32)
+    found = False
     for c in range(num_class):
-        mass += counts[channel_index(I, c)]
-    return mass
+        if counts[channel_index(I, c)] > 0.0:
+            found = True
+            break
+    return found
 
 
 @ti.func
@@ -48,7 +52,7 @@ def count_observed(counts: ti.template(), blocks: ti.template(), leaf: ti.templa
         if _in_slot(B, leaf, lo, hi):
             n = 0
             for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
-                if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
+                if _observed(counts, _block_voxel(B, v, leaf)):
                     n += 1
             total += n
     return total
@@ -73,7 +77,7 @@ def _write_block_rows(m, counts: ti.template(), address: ti.template(), B, leaf:
     num_class = ti.static(counts.shape[dim])
     for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
         I = _block_voxel(B, v, leaf)
-        if _voxel_mass(counts, I) > 0.0:
+        if _observed(counts, I):
             K = address.grid_index(I)
             for a in ti.static(range(dim)):
                 keys[m, a] = K[a] + key_lo[a]
@@ -96,7 +100,7 @@ def list_blocks(counts: ti.template(), blocks: ti.template(), leaf: ti.template(
         n = 0
         if _in_slot(B, leaf, lo, hi):
             for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
-                if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
+                if _observed(counts, _block_voxel(B, v, leaf)):
                     n += 1
         if n > 0:
             row = ti.atomic_add(cursor[0], 1)
@@ -141,7 +145,7 @@ def count_numbered_blocks(counts: ti.template(), blocks: ti.i32, block_counts: K
         B = _numbered_block(b, block_counts, dim)
         n = 0
         for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
-            if _voxel_mass(counts, _block_voxel(B, v, leaf)) > 0.0:
+            if _observed(counts, _block_voxel(B, v, leaf)):
                 n += 1
         observed[b] = n
 

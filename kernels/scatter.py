@@ -137,24 +137,24 @@ def add_voxel_counts(counts: ti.template(), address: ti.template(), keys: ti.typ
     added: rejected[0] counts the values, rejected[1] the keys (per channel); rejected[2] counts the
     rows with positive mass (a loaded map holds that many voxels unless a key came twice)."""
     dim = ti.static(len(counts.shape) - 1)
-    for m, c in ti.ndrange(keys.shape[0], values.shape[1]):
-        v = values[m, c]
+    # One thread per row: the key is read and checked once, and the row's channels go to one voxel
+    # (whose block the first deposit has just brought into cache).
+    for m in range(keys.shape[0]):
         I = ti.Vector([0] * dim)
         inside = True
         for a in ti.static(range(dim)):
             inside = inside and keys_lo[a] <= keys[m, a] and keys[m, a] < keys_hi[a]
             I[a] = keys[m, a] - key_lo[a]
-        # not finite: all exponent bits set (read from the bits: fast math may fold NaN comparisons away)
-        if (ti.bit_cast(v, ti.i32) & 0x7F800000) == 0x7F800000 or v < 0.0:
-            ti.atomic_add(rejected[0], 1)
-        elif not inside:
-            ti.atomic_add(rejected[1], 1)
-        elif v != 0.0:
-            deposit(counts, address, I, c, v)
-        if c == 0:  # one thread per row counts the row when it has mass (a bad row fails the load anyway)
-            mass = False
-            for k in range(values.shape[1]):
-                if values[m, k] > 0.0:
-                    mass = True
-            if mass:
-                ti.atomic_add(rejected[2], 1)
+        mass = False
+        for c in range(values.shape[1]):
+            v = values[m, c]
+            # not finite: all exponent bits set (read from the bits: fast math may fold NaN comparisons away)
+            if (ti.bit_cast(v, ti.i32) & 0x7F800000) == 0x7F800000 or v < 0.0:
+                ti.atomic_add(rejected[0], 1)
+            elif not inside:
+                ti.atomic_add(rejected[1], 1)
+            elif v != 0.0:
+                deposit(counts, address, I, c, v)
+                mass = True
+        if mass:  # (a bad row fails the load anyway)
+            ti.atomic_add(rejected[2], 1)

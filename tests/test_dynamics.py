@@ -3,13 +3,15 @@
 Spatiotemporal maps build flow grids of 3K channels, new Taichi trees; this file runs in a child
 pytest (test_dynamics_runner.py) so that the main test process stays within its tree budget."""
 import math
+import warnings
 
 import numpy as np
 import pytest
 
 from conftest import assert_counts_close
 from tibki import MapConfig
-from tibki.errors import ConfigError, ScanError
+from tibki.dynamics import TIME_JITTER_S
+from tibki.errors import ConfigError, InputWarning, ScanError
 from tibki.oracle import OracleTemporalMap, matern32_np
 from tibki.readers import KittiSequence
 
@@ -138,12 +140,32 @@ def test_forgetting_per_scan_and_per_second(make_map, rng):
     per_second.insert_scan(points, origin=[0, 0, 0], time=16.0)  # two half-lives later
     b = per_second.extract()
     assert_counts_close(base.keys, base.counts * 1.25, b.keys, b.counts, rtol=1e-5, atol=1e-7)
-    with pytest.raises(ScanError, match="before the last scan"):
-        per_second.insert_scan(points, origin=[0, 0, 0], time=15.0)
+    with pytest.raises(ScanError, match="before the last scan"):  # further back than clock jitter
+        per_second.insert_scan(points, origin=[0, 0, 0], time=16.0 - TIME_JITTER_S - 0.5)
     with pytest.raises(ScanError, match="time="):
         per_second.insert_scan(points, origin=[0, 0, 0])
     unchanged = per_second.extract()
     assert_counts_close(b.keys, b.counts, unchanged.keys, unchanged.counts, rtol=0, atol=0)
+
+
+def test_a_small_step_back_in_time_forgets_nothing_and_warns_once(make_map, rng):
+    # Real logs jitter (the Intel CARMEN log steps back 0.11 s once): such a scan is taken as 0 s after
+    # the last, and the clock stays at the latest time.
+    points = rng.uniform(-1, 1, (300, 3)).astype(np.float32)
+    once = make_map(MapConfig(ds_resolution=0.0))
+    once.insert_scan(points, origin=[0, 0, 0])
+    base = once.extract()
+    m = make_map(MapConfig(ds_resolution=0.0, forget_half_life=3.0, forget_unit="seconds"))
+    m.insert_scan(points, origin=[0, 0, 0], time=10.0)
+    with pytest.warns(InputWarning, match="0.5 s before the last scan's"):
+        m.insert_scan(points, origin=[0, 0, 0], time=9.5)  # no decay: 2 × the mass
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the second step back is only counted
+        m.insert_scan(points, origin=[0, 0, 0], time=9.8)  # still before 10 s: 3 × the mass
+    m.insert_scan(points, origin=[0, 0, 0], time=13.0)  # one half-life after 10 s, not after 9.8 s
+    got = m.extract()
+    assert_counts_close(base.keys, base.counts * (3 * 0.5 + 1), got.keys, got.counts, rtol=1e-4, atol=1e-6)
+    assert m._temporal.steps_back == 2
 
 
 def test_clamping_caps_the_mass_and_keeps_proportions(make_map, rng):

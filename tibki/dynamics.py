@@ -26,16 +26,22 @@ Where this departs from D-BKI's code (src/mapping/bkioctomap.cpp, bki.h, bkioctr
   scan's flow, so that predicted mass where the object does not show up decays like any other;
   `propagate: false` gives D-BKI's code.
 """
+import warnings
+
 import numpy as np
 import taichi as ti
 
-from .errors import ScanError
+from .errors import InputWarning, ScanError
 from .kernels import dynamics as dynamics_kernels
 from .kernels import scatter as scatter_kernels
 from .kernels.grid import release_grid
 from .kernels.hashed import blocks_touched, unique_blocks
 from .kernels.storage import make_grid
 from .runtime import budget_hint, grid_budget
+
+# A scan time at most this many seconds before the last scan's is taken as 0 s elapsed (with a
+# warning); one further back is refused: scans out of order, not clock jitter.
+TIME_JITTER_S = 1.0
 
 
 class TemporalModel:
@@ -57,6 +63,7 @@ class TemporalModel:
         self.moving = moving
         self.pending = None  # (points, labels, flow) of the last scan's moving points at x + v
         self.last_time = None
+        self.steps_back = 0  # scans whose time was a little before the last scan's (see forget_factor)
 
     def destroy(self) -> None:
         """Give the flow grid back."""
@@ -81,16 +88,28 @@ class TemporalModel:
         if self.last_time is None:
             return 1.0
         elapsed = float(time) - self.last_time
+        if elapsed < -TIME_JITTER_S:
+            raise ScanError(f"scan time {time} s is {-elapsed:.3g} s before the last scan's ({self.last_time} s): "
+                            f"scans must come in time order (steps back of up to {TIME_JITTER_S} s are taken as 0 s)")
         if elapsed < 0:
-            raise ScanError(f"scan time {time} s is before the last scan's ({self.last_time} s): scans must come "
-                            f"in time order")
+            self._step_back(time)
+            return 1.0
         return 0.5 ** (elapsed / cfg.forget_half_life)
+
+    def _step_back(self, time) -> None:
+        # Real logs jitter: the Intel CARMEN log has a record 0.11 s before the one ahead of it. Such
+        # a scan forgets nothing, and the clock stays at the latest time (a warning, the first time).
+        self.steps_back += 1
+        if self.steps_back == 1:
+            warnings.warn(InputWarning(f"scan time {time} s is {self.last_time - float(time):.3g} s before the "
+                                       f"last scan's ({self.last_time} s): taken as 0 s elapsed; later steps back "
+                                       f"are counted (steps_back) without a warning"), stacklevel=4)
 
     def predict(self, counts_grid, counts_key_lo, time) -> None:
         """Forgetting and the flow decay, before the scan's mass goes in; a bad time raises first."""
         factor = self.forget_factor(time)
-        if time is not None:
-            self.last_time = float(time)
+        if time is not None:  # the clock never runs back (see forget_factor)
+            self.last_time = float(time) if self.last_time is None else max(self.last_time, float(time))
         g = counts_grid
         if factor < 1.0:
             dynamics_kernels.temper_counts(g.field, g.blocks, g.leaf, g.index_lo, g.index_hi, np.float32(factor),
