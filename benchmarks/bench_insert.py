@@ -1,9 +1,11 @@
 """Insertion speed of tibki next to the float64 numpy oracle and a numba-parallel scatter.
 
 Workloads: a simulated 64-beam × 2048-azimuth LiDAR scan of the built-in room (~130,000
-points, 30 m, 0.1 m voxels, ℓ 0.2) and, when ../shared/data is present, the 12
-sim_structured scans with the original parameters. Every system runs in the same process
-on the same training points; the table reports rates and ratios, never absolute targets.
+points, 30 m, 0.1 m voxels, ℓ 0.2), the same scan with 20 classes, and, when ../shared/data
+is present, the 12 sim_structured scans with the original parameters and the 910 scans of
+the 2-D Intel CARMEN log (0.135 m cells, ℓ 0.3, 20 m, as bench_suite.py). Every system runs in
+the same process on the same training points; the table reports rates and ratios, never
+absolute targets.
 
     python benchmarks/bench_insert.py [--tiny] [--threads 2] [--json results.json]
 """
@@ -31,7 +33,7 @@ def numba_scatter_factory():
         return None
 
     @numba.njit(parallel=True, fastmath=True)
-    def scatter(points, labels, lo, shape, resolution, ell, sf2, num_class, threads):
+    def scatter(points, labels, lo, shape, resolution, ell, sf2, num_class, threads, reach_z):
         grids = np.zeros((threads, shape[0], shape[1], shape[2], num_class), np.float32)
         reach = int(np.ceil(ell / resolution))
         n = points.shape[0]
@@ -43,7 +45,7 @@ def numba_scatter_factory():
                 iz = int(np.floor(z / resolution)) - lo[2]
                 for a in range(-reach, reach + 1):
                     for b in range(-reach, reach + 1):
-                        for c in range(-reach, reach + 1):
+                        for c in range(-reach_z, reach_z + 1):
                             dx = (ix + a + lo[0] + 0.5) * resolution - x
                             dy = (iy + b + lo[1] + 0.5) * resolution - y
                             dz = (iz + c + lo[2] + 0.5) * resolution - z
@@ -55,11 +57,15 @@ def numba_scatter_factory():
         return grids.sum(axis=0)
 
     def run(points, labels, resolution, ell, sf2, num_class, threads):
+        reach_z = int(np.ceil(ell / resolution))
+        if points.shape[1] == 2:  # a plane of voxels: z at a voxel centre, no reach along z
+            points = np.column_stack([points, np.full(len(points), 0.5 * resolution, points.dtype)])
+            reach_z = 0
         reach = int(np.ceil(ell / resolution)) + 1
         lo = (np.floor(points.min(axis=0) / resolution) - reach).astype(np.int64)
         shape = (np.floor(points.max(axis=0) / resolution) + reach + 1).astype(np.int64) - lo
         return scatter(points.astype(np.float64), labels.astype(np.int64), lo, shape, resolution, ell, sf2,
-                       num_class, threads)
+                       num_class, threads, reach_z)
 
     return run
 
@@ -75,18 +81,19 @@ def timed(fn, repeats: int) -> float:
 
 
 def bench_workload(name, scans, config, threads, repeats, oracle_points, numba_run):
-    """Rates of every system on one workload: scans = [(points, origin)]."""
+    """Rates of every system on one workload: scans = [insert_scan keyword arguments (points, origin
+    or pose, labels, free_beams)]; points outside the map's extent are dropped."""
     import taichi as ti
 
     bki_map = tibki.BKIMap(config)
-    trainings = [bki_map.training_from_scan(p, origin=o) for p, o in scans]  # also compiles the kernels
+    trainings = [bki_map.training_from_scan(**s, out_of_extent="drop") for s in scans]  # also compiles the kernels
     points = np.concatenate([t.points for t in trainings])
     labels = np.concatenate([t.labels for t in trainings])
-    raw_points = sum(len(p) for p, _ in scans)
+    raw_points = sum(len(s["points"]) for s in scans)
 
     def fuse_all():
-        for p, o in scans:
-            bki_map.insert_scan(p, origin=o)
+        for s in scans:
+            bki_map.insert_scan(**s, out_of_extent="drop")
         ti.sync()
 
     def scatter_all():
@@ -139,13 +146,33 @@ def updates_per_point(points, config) -> float:
 
 
 def sim_structured_scans():
-    """The 12 sim_structured scans as (points, origin), or None without ../shared."""
+    """The 12 sim_structured scans as insert_scan arguments, or None without ../shared."""
     from tibki.readers import PcdFolder
 
     folder = SHARED / "data" / "sim_structured"
     if not folder.is_dir():
         return None
-    return [(scan.points, scan.origin) for scan in PcdFolder(folder)]
+    return [dict(points=scan.points, origin=scan.origin) for scan in PcdFolder(folder)]
+
+
+INTEL_CONFIG = dict(dim=2, resolution=0.135, ell=0.3, free_resolution=0.135, free_margin=0.135, ds_resolution=-1,
+                    max_range=20.0)  # as bench_suite.py
+
+
+def intel_scans(limit: int = None):
+    """The Intel CARMEN log's scans (all 910, or the first `limit`) as insert_scan arguments (pose,
+    sensor-frame points, no-return beams), or None without ../shared."""
+    from tibki.readers import CarmenLog
+
+    path = SHARED / "data" / "intel" / "intel-corrected.log.gz"
+    if not path.is_file():
+        return None
+    log = CarmenLog(path)
+    probe = tibki.BKIMap(tibki.MapConfig(**INTEL_CONFIG))  # only to ask each record for its arguments
+    try:
+        return [log[i].map_arguments(probe) for i in range(min(limit or len(log), len(log)))]
+    finally:
+        probe.destroy()
 
 
 def main(args=None) -> list:
@@ -161,12 +188,19 @@ def main(args=None) -> list:
         tibki.init(opts.arch, threads=opts.threads if opts.arch == "cpu" else 0, offline_cache=True)
     beams, azimuths = (8, 256) if opts.tiny else (64, 2048)
     origin = np.array([0.0, 0.0, 1.5])
-    points, _ = synthetic_scan(origin=origin, beams=beams, azimuths=azimuths, max_range=30.0)
-    workloads = [("lidar_64x2048" if not opts.tiny else "lidar_tiny", [(points, origin)],
-                  tibki.MapConfig(resolution=0.1, ell=0.2, max_range=30.0))]
+    points, scan_labels = synthetic_scan(origin=origin, beams=beams, azimuths=azimuths, max_range=30.0)
+    lidar = tibki.MapConfig(resolution=0.1, ell=0.2, max_range=30.0)
+    tag = "lidar_tiny" if opts.tiny else "lidar_64x2048"
+    # 20 classes: the room's surfaces spread over classes 1 … 19 by their label and position
+    labels20 = 1 + (scan_labels.astype(np.int64) * 7 + np.floor(points[:, 0]).astype(np.int64)) % 19
+    workloads = [(tag, [dict(points=points, origin=origin)], lidar),
+                 (tag + "_k20", [dict(points=points, origin=origin, labels=labels20)], lidar.replace(num_class=20))]
     sim = sim_structured_scans()
     if sim is not None:
         workloads.append(("sim_structured_12", sim[:2] if opts.tiny else sim, tibki.preset("la3dm_sim_structured")))
+    intel = intel_scans(20 if opts.tiny else None)
+    if intel is not None:
+        workloads.append(("intel_2d_%d" % len(intel), intel, tibki.MapConfig(**INTEL_CONFIG)))
     numba_run = numba_scatter_factory()
     repeats = 1 if opts.tiny else opts.repeats
     oracle_points = 2000 if opts.tiny else 20000

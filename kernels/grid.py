@@ -131,6 +131,7 @@ class Arena:
         if self.table is not None:
             self.table.reset()
         self.free_slots = list(range(slots - 1, -1, -1))
+        self.marks = [0] * slots  # per slot, the last cell mark handed out (Grid.next_mark)
         global _trees_built
         if layout == "sparse":  # the heap corruption that caps trees was measured with pointer trees only
             _trees_built += 1
@@ -183,6 +184,17 @@ class Grid:
     def field(self):
         """The arena's scalar field (shared by the grids of the arena)."""
         return self.arena.field
+
+    def next_mark(self) -> int:
+        """A cell mark (−1, −2, …) that no cell of this slot holds yet. Scratch grids (tibki/training.py)
+        mark each pass's cells with a new one, so that the marks of earlier passes need no clearing:
+        the counter lives with the slot, whichever grid object holds it."""
+        marks = self.arena.marks
+        if marks[self.slot] >= MAX_CELL_MARK:  # (after 2^31 passes) start again from a clear slot
+            self.clear()
+            marks[self.slot] = 0
+        marks[self.slot] += 1
+        return -marks[self.slot]
 
     @property
     def levels(self) -> tuple:
@@ -297,6 +309,7 @@ def deactivate_levels(levels: ti.template(), spans: ti.template(), lo: ti.i32, h
 
 # --- the pool of arenas --------------------------------------------------------------------
 SLOTS_PER_ARENA = 8
+MAX_CELL_MARK = 2 ** 31 - 1  # i32 cell marks of scratch grids are −1 … −MAX_CELL_MARK
 # Smallest side of a rounded-up (scratch) grid: a 204 m cube at 0.1 m in 3-D, 1.6 km in 2-D.
 MIN_ROUNDED_SIDE = {2: 16384, 3: 2048}
 _arenas = []

@@ -142,3 +142,40 @@ def test_free_span_keeps_only_samples_near_the_hit(make_map):
     np.testing.assert_allclose(along_y, [0.0, 0.5, 0.5], atol=1e-6)
     with pytest.raises(Exception, match="free_span"):
         MapConfig(free_span=0.0)
+
+
+def scratch_blocks(dim: int = 3) -> int:
+    """Leaf blocks held by the down-sampling scratch grids (the arena of cell slots) of this rank."""
+    from tibki.kernels import extract
+    from tibki.kernels import grid as grids
+
+    arena = next(a for a in grids._arenas if a.tree is not None and a.channels == 0 and a.dim == dim
+                 and a.layout == "sparse")
+    return int(extract.count_blocks(arena.levels[-1], arena.leaf, 0, arena.slot_shape[0] * arena.slots))
+
+
+def test_cells_left_by_earlier_scans_change_nothing(make_map, rng):
+    # The scratch grid is not cleared after every scan: each pass marks its cells with a mark of its
+    # own. Overlapping scans whose boxes (and so the grid's key offset) differ must each still give
+    # the numpy recipe's training set, and a clear comes once the stale blocks outnumber a scan's.
+    cfg = recipe(ds_resolution=0.1, free_resolution=0.3)
+    m = make_map(cfg)
+    origins = [np.array([0.3, -0.2, 1.1]), np.array([0.85, 0.4, 1.1]), np.array([0.3, -0.2, 1.1])]
+    for i, origin in enumerate(origins):
+        directions = rng.normal(size=(600, 3))
+        directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+        points = (origin + directions * rng.uniform(0.5, 3.0 + i, (600, 1))).astype(np.float32)
+        train = m.training_from_scan(points, origin=origin)
+        hits = voxel_centroids_reference(points, 0.1).astype(np.float32)
+        np.testing.assert_allclose(sort_rows(train.points[train.labels == 1]), sort_rows(hits), atol=1e-5)
+        free = [origin.astype(np.float32)] * len(hits)
+        for h in hits:
+            free += beam_samples_reference(h, origin, 0.3)
+        free = voxel_centroids_reference(np.array(free, np.float32), 0.1)
+        mine = train.points[train.labels == 0]
+        assert len(mine) == len(free)
+        np.testing.assert_allclose(sort_rows(mine), sort_rows(free), atol=1e-4)
+    kept = scratch_blocks()
+    assert kept > 0  # overlapping scans: the stale cells stayed
+    m.training_from_scan([[5.0, 5.0, 1.0]], origin=[5.0, 4.5, 1.0])  # a tiny scan: the stale blocks dominate
+    assert scratch_blocks() == 0 < kept

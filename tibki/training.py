@@ -82,6 +82,10 @@ def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labe
     return result + (means.astype(np.float32),)
 
 
+# Blocks of stale cells a scratch grid may keep beyond twice what a build marks before it is cleared.
+STALE_BLOCKS_KEPT = 256
+
+
 class TrainingBuilder:
     """Turns scans into training sets; owns a scratch sparse grid at ds_resolution."""
 
@@ -92,7 +96,8 @@ class TrainingBuilder:
         self.dim = config.dim
         self.ds = float(config.ds_resolution)
         self._grid: Grid = None
-        self._dirty = False  # the scratch grid holds marks that no clear() has removed yet
+        # blocks the scratch grid held at the last numbering, and the most any pass of this build marked
+        self._blocks_held = self._blocks_marked = 0
         self._inv_ds = np.float32(1.0) / np.float32(self.ds) if self.ds > 0 else np.float32(1.0)
         self._key_lo = np.zeros(self.dim, np.int32)
         self._extent = np.ones(self.dim, np.int64)
@@ -123,10 +128,14 @@ class TrainingBuilder:
         return self._grid
 
     def destroy(self) -> None:
-        """Return the scratch grid to its arena (cleared, unless every pass already cleared it)."""
+        """Return the scratch grid to its arena; cleared only once the blocks earlier passes left behind
+        outnumber this build's (passes mark cells with marks of their own, so stale cells do no harm:
+        they only lengthen the numbering's sweep, and clearing a tree costs more than a small scan)."""
         if self._grid is not None:
-            release_grid(self._grid, cleared=not self._dirty)
+            stale = self._blocks_held > 2 * self._blocks_marked + STALE_BLOCKS_KEPT
+            release_grid(self._grid, cleared=not stale)
             self._grid = None
+            self._blocks_held = self._blocks_marked = 0
 
     # --- the recipe -------------------------------------------------------------
     def build(self, hits: np.ndarray, origin: np.ndarray, labels: np.ndarray, stats: ScanStats,
@@ -179,9 +188,9 @@ class TrainingBuilder:
         labels = np.ascontiguousarray(labels, dtype=np.int32)
         if self.host_downsampling:
             return host_cell_centroids(points, labels, self._inv_ds, num_class)
-        return self._reduce_cells(num_class, lambda mode, sums, label_counts: ds_kernels.visit_points(
+        return self._reduce_cells(num_class, lambda mode, sums, label_counts, mark: ds_kernels.visit_points(
             self._scratch().field, points, labels, mode, self._inv_ds, self._scratch().field_key_lo, sums,
-            label_counts))
+            label_counts, mark))
 
     def free_samples(self, beam_ends: np.ndarray, origin: np.ndarray, hit_beams: int) -> np.ndarray:
         """Free-space samples of the beams origin → beam_ends, down-sampled when ds_resolution > 0.
@@ -194,21 +203,21 @@ class TrainingBuilder:
         no_offsets = np.zeros(1, np.int32)
         no_points = np.zeros((1, self.dim), np.float32)
         if self.ds > 0 and not self.host_downsampling:
-            centroids, _ = self._reduce_cells(1, lambda mode, sums, label_counts: ds_kernels.visit_free_samples(
+            centroids, _ = self._reduce_cells(1, lambda mode, sums, label_counts, mark: ds_kernels.visit_free_samples(
                 self._scratch().field, beam_ends, origin, *beam_args, mode, self._inv_ds, self._scratch().field_key_lo, sums,
-                label_counts, no_offsets, no_points))
+                label_counts, no_offsets, no_points, mark))
             return centroids
         # No down-sampling: count the samples of each beam, then write them all.
         dummy_slots = self._scratch().field
         counts = np.zeros(len(beam_ends), np.int32)
         no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, 1), np.int32)
         ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, *beam_args, ds_kernels.COUNT, np.float32(1),
-                                      np.zeros(self.dim, np.int32), no_sums, no_counts, counts, no_points)
+                                      np.zeros(self.dim, np.int32), no_sums, no_counts, counts, no_points, 0)
         offsets = np.zeros(len(beam_ends), np.int32)
         np.cumsum(counts[:-1], out=offsets[1:])
         out = np.empty((int(counts.sum()), self.dim), np.float32)
         ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, *beam_args, ds_kernels.WRITE, np.float32(1),
-                                      np.zeros(self.dim, np.int32), no_sums, no_counts, offsets, out)
+                                      np.zeros(self.dim, np.int32), no_sums, no_counts, offsets, out, 0)
         if self.ds > 0:  # host down-sampling (dense layout)
             return host_cell_centroids(out, np.zeros(len(out), np.int32), self._inv_ds, 1)[0]
         return out
@@ -217,16 +226,15 @@ class TrainingBuilder:
         """Mark cells, number them, accumulate sums and label counts, return centroids and labels."""
         grid = self._scratch()
         no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, num_labels), np.int32)
-        self._dirty = True
-        visit(ds_kernels.MARK, no_sums, no_counts)
-        counter = np.zeros(1, np.int32)
-        ds_kernels.number_slots(grid.field, grid.blocks, grid.leaf, counter, grid.index_lo, grid.index_hi)
+        mark = grid.next_mark()
+        visit(ds_kernels.MARK, no_sums, no_counts, mark)
+        counter = np.zeros(3, np.int32)
+        ds_kernels.number_slots(grid.field, grid.blocks, grid.leaf, counter, grid.index_lo, grid.index_hi, mark)
         cells = int(counter[0])
+        self._blocks_held, self._blocks_marked = int(counter[1]), max(self._blocks_marked, int(counter[2]))
         sums = np.zeros((cells, self.dim), np.float64)
         label_counts = np.zeros((cells, num_labels), np.int32)
-        visit(ds_kernels.ACCUMULATE, sums, label_counts)
-        grid.clear()
-        self._dirty = False
+        visit(ds_kernels.ACCUMULATE, sums, label_counts, mark)
         centroids = np.empty((cells, self.dim), np.float32)
         labels = np.empty(cells, np.int32)
         ds_kernels.finish_centroids(sums, label_counts, centroids, labels)
