@@ -12,6 +12,7 @@ absolute targets.
 import argparse
 import json
 import platform
+import statistics
 import time
 from pathlib import Path
 
@@ -135,6 +136,58 @@ def bench_workload(name, scans, config, threads, repeats, oracle_points, numba_r
     return result
 
 
+def bench_octomap_drive(scans, config, repeats: int) -> dict:
+    """tibki's insert_scan against OctoMap's insertPointCloud (pyoctomap, one thread, the C++ library)
+    on the same drive at the same resolution and range, alternated round by round: each round fuses
+    every scan into a new map (tibki) or tree (OctoMap). None without pyoctomap."""
+    try:
+        import pyoctomap
+    except ImportError:
+        return None
+    import taichi as ti
+
+    clouds = [(s.points.astype(np.float64), np.asarray(s.origin, np.float64)) for s in scans]
+
+    def tibki_round():
+        bki_map = tibki.BKIMap(config)
+        for s in scans:
+            bki_map.insert_scan(s.points, origin=s.origin, out_of_extent="drop")
+        ti.sync()
+        bki_map.destroy()
+
+    def octomap_round():
+        tree = pyoctomap.OcTree(config.resolution)
+        for points, origin in clouds:
+            tree.insertPointCloud(points, origin, config.max_range)
+
+    tibki_round()  # compiles
+    times = {"tibki": [], "octomap": []}
+    for _ in range(repeats):
+        for name, call in (("tibki", tibki_round), ("octomap", octomap_round)):
+            start = time.perf_counter()
+            call()
+            times[name].append(time.perf_counter() - start)
+    per_scan = {name: [1000 * t / len(scans) for t in ts] for name, ts in times.items()}
+    ratios = [o / t for o, t in zip(times["octomap"], times["tibki"])]
+    return {"workload": f"drive_{len(scans)}_scans", "scans": len(scans),
+            "raw_points": sum(len(s.points) for s in scans),
+            "tibki_ms_per_scan": min(per_scan["tibki"]),
+            "tibki_ms_per_scan_median": statistics.median(per_scan["tibki"]),
+            "octomap_ms_per_scan": min(per_scan["octomap"]),
+            "octomap_ms_per_scan_median": statistics.median(per_scan["octomap"]),
+            "ratio_vs_octomap_min": min(ratios), "ratio_vs_octomap_median": statistics.median(ratios)}
+
+
+def drive_scans(tiny: bool):
+    """A 12-scan drive round the simulated yard, 32 × 1024 beams to 30 m (the issue's drive)."""
+    from tibki import sim
+
+    world = sim.make_world("yard", seed=0)
+    beams, azimuths, count = (8, 128, 3) if tiny else (32, 1024, 12)
+    return sim.simulate(world, sim.Lidar(beams=beams, azimuths=azimuths, max_range=30.0),
+                        sim.loop_trajectory(world, count))
+
+
 def updates_per_point(points, config) -> float:
     """Mean number of voxel centres within ℓ of a training point (first 2,000 points)."""
     reach = int(np.ceil(config.ell / config.resolution)) + 1
@@ -206,6 +259,8 @@ def main(args=None) -> list:
     oracle_points = 2000 if opts.tiny else 20000
     results = [bench_workload(name, scans, cfg, opts.threads, repeats, oracle_points, numba_run)
                for name, scans, cfg in workloads]
+    drive = bench_octomap_drive(drive_scans(opts.tiny), tibki.MapConfig(resolution=0.1, max_range=30.0),
+                                max(repeats, 1))
     columns = [("workload", "{:<18}"), ("training_points", "{:>9}"), ("tibki_ms_per_scan", "{:>9.1f}"),
                ("tibki_update_training_points_per_s", "{:>10.3g}"), ("tibki_voxel_updates_per_s", "{:>10.3g}"),
                ("numpy_oracle_training_points_per_s", "{:>10.3g}"), ("numba_training_points_per_s", "{:>10.3g}"),
@@ -215,12 +270,17 @@ def main(args=None) -> list:
     print(" ".join(f"{h:>10}" if i else f"{h:<18}" for i, h in enumerate(headers)))
     for r in results:
         print(" ".join(fmt.format(r[key]) if key in r else f"{'-':>10}" for key, fmt in columns))
+    if drive is not None:
+        print(f"{drive['workload']}: tibki {drive['tibki_ms_per_scan']:.1f} / {drive['tibki_ms_per_scan_median']:.1f} ms "
+              f"per scan, OctoMap insertPointCloud {drive['octomap_ms_per_scan']:.1f} / "
+              f"{drive['octomap_ms_per_scan_median']:.1f} (min / median); tibki {drive['ratio_vs_octomap_min']:.2f}× / "
+              f"{drive['ratio_vs_octomap_median']:.2f}× OctoMap")
     if opts.json:
         meta = {"machine": platform.platform(), "processor": platform.processor(), "threads": opts.threads,
                 "arch": opts.arch,
                 "tiny": opts.tiny}
         Path(opts.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(opts.json).write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+        Path(opts.json).write_text(json.dumps({"meta": meta, "results": results, "octomap_drive": drive}, indent=2))
     return results
 
 

@@ -1,5 +1,5 @@
 """The benchmark scripts run end to end at a tiny size (a smoke test: no timing is asserted)."""
-from conftest import load_script
+from conftest import DATA, load_script
 
 
 def load(name):
@@ -7,11 +7,17 @@ def load(name):
 
 
 def test_bench_insert_tiny(tmp_path):
-    results = load("bench_insert").main(["--tiny", "--json", str(tmp_path / "r.json")])
-    assert (tmp_path / "r.json").is_file()
-    first = results[0]
-    assert first["training_points"] > 0 and first["voxel_updates_per_point"] > 10
-    assert first["tibki_update_training_points_per_s"] > 0 and first["ratio_update_vs_numpy"] > 0
+    # its own process: the K = 20 workload builds a tree of its own (see run_script)
+    report = run_script("bench_insert", tmp_path)
+    results = {r["workload"]: r for r in report["results"]}
+    for name in ("lidar_tiny", "lidar_tiny_k20"):
+        assert results[name]["training_points"] > 0 and results[name]["voxel_updates_per_point"] > 10
+        assert results[name]["tibki_update_training_points_per_s"] > 0 and results[name]["ratio_update_vs_numpy"] > 0
+    if DATA.is_dir():
+        assert {"sim_structured_12", "intel_2d_20"} <= set(results)
+        assert 5 < results["intel_2d_20"]["voxel_updates_per_point"] < 40  # a disc of radius ℓ / 0.135 m cells
+    drive = report["octomap_drive"]
+    assert drive is None or (drive["scans"] == 3 and drive["ratio_vs_octomap_min"] > 0)
 
 
 def test_bench_suite_tiny(tmp_path):
