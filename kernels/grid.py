@@ -132,6 +132,7 @@ class Arena:
             self.table.reset()
         self.free_slots = list(range(slots - 1, -1, -1))
         self.marks = [0] * slots  # per slot, the last cell mark handed out (Grid.next_mark)
+        self.left_marked_by = [None] * slots  # per slot, who gave it back with its cells uncleared (Grid.take_for)
         global _trees_built
         if layout == "sparse":  # the heap corruption that caps trees was measured with pointer trees only
             _trees_built += 1
@@ -195,6 +196,18 @@ class Grid:
             marks[self.slot] = 0
         marks[self.slot] += 1
         return -marks[self.slot]
+
+    def take_for(self, owner) -> None:
+        """Make the slot owner's: cleared first if another owner gave it back with marked cells. So a
+        scratch grid's stale cells only ever serve the consecutive builds of one map."""
+        left_by = self.arena.left_marked_by[self.slot]
+        if left_by is not None and left_by != owner:
+            self.clear()
+        self.arena.left_marked_by[self.slot] = None
+
+    def leave_marked(self, owner) -> None:
+        """Record that owner gives the slot back without clearing its cells (see take_for)."""
+        self.arena.left_marked_by[self.slot] = owner
 
     @property
     def levels(self) -> tuple:

@@ -144,14 +144,16 @@ def test_free_span_keeps_only_samples_near_the_hit(make_map):
         MapConfig(free_span=0.0)
 
 
-def scratch_blocks(dim: int = 3) -> int:
-    """Leaf blocks held by the down-sampling scratch grids (the arena of cell slots) of this rank."""
+def scratch_slot_blocks(dim: int = 3) -> int:
+    """Leaf blocks held by the slot of the down-sampling scratch arena that the last build gave back
+    (slots are taken last in, first out)."""
     from tibki.kernels import extract
     from tibki.kernels import grid as grids
 
     arena = next(a for a in grids._arenas if a.tree is not None and a.channels == 0 and a.dim == dim
                  and a.layout == "sparse")
-    return int(extract.count_blocks(arena.levels[-1], arena.leaf, 0, arena.slot_shape[0] * arena.slots))
+    lo = arena.free_slots[-1] * arena.slot_shape[0]
+    return int(extract.count_blocks(arena.levels[-1], arena.leaf, lo, lo + arena.slot_shape[0]))
 
 
 def test_cells_left_by_earlier_scans_change_nothing(make_map, rng):
@@ -175,7 +177,20 @@ def test_cells_left_by_earlier_scans_change_nothing(make_map, rng):
         mine = train.points[train.labels == 0]
         assert len(mine) == len(free)
         np.testing.assert_allclose(sort_rows(mine), sort_rows(free), atol=1e-4)
-    kept = scratch_blocks()
-    assert kept > 0  # overlapping scans: the stale cells stayed
+    kept = scratch_slot_blocks()
+    assert kept > 0  # overlapping scans of one map: the stale cells stayed
     m.training_from_scan([[5.0, 5.0, 1.0]], origin=[5.0, 4.5, 1.0])  # a tiny scan: the stale blocks dominate
-    assert scratch_blocks() == 0 < kept
+    assert scratch_slot_blocks() == 0 < kept
+
+
+def test_another_map_takes_a_scratch_slot_cleared(make_map, rng):
+    # Stale cells only serve the consecutive builds of one map: a map that takes a slot another map
+    # gave back marked clears it first, and then keeps just its own cells.
+    cfg = recipe(ds_resolution=0.1, free_resolution=0.3)
+    first, second = make_map(cfg), make_map(cfg)
+    directions = rng.normal(size=(2000, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    first.training_from_scan((directions * rng.uniform(1.0, 6.0, (2000, 1))).astype(np.float32), origin=[0, 0, 0])
+    left = scratch_slot_blocks()
+    second.training_from_scan((directions[:50] * 0.5).astype(np.float32), origin=[0, 0, 0])
+    assert 0 < scratch_slot_blocks() < left

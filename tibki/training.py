@@ -6,6 +6,7 @@
 each kept beam at d = r, 2r, … < range, one at range − r, and the origin; 5. voxel-
 down-sample the free samples. The passes are Taichi kernels over a scratch sparse grid.
 """
+import itertools
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -82,6 +83,7 @@ def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labe
     return result + (means.astype(np.float32),)
 
 
+_BUILDERS = itertools.count()
 # Blocks of stale cells a scratch grid may keep beyond twice what a build marks before it is cleared.
 STALE_BLOCKS_KEPT = 256
 
@@ -98,6 +100,7 @@ class TrainingBuilder:
         self._grid: Grid = None
         # blocks the scratch grid held at the last numbering, and the most any pass of this build marked
         self._blocks_held = self._blocks_marked = 0
+        self._owner = next(_BUILDERS)  # who left a scratch slot's cells marked (Grid.take_for)
         self._inv_ds = np.float32(1.0) / np.float32(self.ds) if self.ds > 0 else np.float32(1.0)
         self._key_lo = np.zeros(self.dim, np.int32)
         self._extent = np.ones(self.dim, np.int64)
@@ -123,6 +126,7 @@ class TrainingBuilder:
                     # (with ds ≤ 0 the COUNT and WRITE passes never touch slots: any grid of this rank will do)
                     self._grid = make_grid("sparse", self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True,
                                            budget=grid_budget())
+                    self._grid.take_for(self._owner)
             except RuntimeError as exc:
                 raise RuntimeError(budget_hint(exc)) from None
         return self._grid
@@ -133,6 +137,8 @@ class TrainingBuilder:
         they only lengthen the numbering's sweep, and clearing a tree costs more than a small scan)."""
         if self._grid is not None:
             stale = self._blocks_held > 2 * self._blocks_marked + STALE_BLOCKS_KEPT
+            if not stale:
+                self._grid.leave_marked(self._owner)
             release_grid(self._grid, cleared=not stale)
             self._grid = None
             self._blocks_held = self._blocks_marked = 0
