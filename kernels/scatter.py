@@ -9,6 +9,7 @@ f32 precision far from the origin.
 import taichi as ti
 
 from .address import deposit, deposit_near
+from .posterior import channel_index
 from .sparse_kernel import sparse_kernel_unit
 
 Points = ti.types.ndarray(dtype=ti.f32, ndim=2)  # (N, dim)
@@ -137,16 +138,22 @@ def add_voxel_counts(counts: ti.template(), address: ti.template(), keys: ti.typ
     added: rejected[0] counts the values, rejected[1] the keys (per channel); rejected[2] counts the
     rows with positive mass (a loaded map holds that many voxels unless a key came twice)."""
     dim = ti.static(len(counts.shape) - 1)
-    # One thread per row: the key is read and checked once, and the row's channels go to one voxel
-    # (whose block the first deposit has just brought into cache).
+    num_class = ti.static(counts.shape[dim])  # values has as many columns (the callers check)
+    # One thread per row: the key is read, checked and located once, and the row's channels go to one
+    # voxel. (With the channels in a dynamic loop, Vulkan — Taichi 1.7.4, Mesa's lavapipe — lost the
+    # adds or the row counts of a few rows.)
     for m in range(keys.shape[0]):
         I = ti.Vector([0] * dim)
         inside = True
         for a in ti.static(range(dim)):
             inside = inside and keys_lo[a] <= keys[m, a] and keys[m, a] < keys_hi[a]
             I[a] = keys[m, a] - key_lo[a]
-        mass = False
-        for c in range(values.shape[1]):
+        at = ti.Vector([0] * dim)  # where a lookup is valid (grid indices are ≥ 0)
+        if inside:
+            at = I
+        J, found = address.locate(at)
+        positive = 0
+        for c in ti.static(range(num_class)):  # (static: with a dynamic loop here Vulkan lost adds)
             v = values[m, c]
             # not finite: all exponent bits set (read from the bits: fast math may fold NaN comparisons away)
             if (ti.bit_cast(v, ti.i32) & 0x7F800000) == 0x7F800000 or v < 0.0:
@@ -154,7 +161,8 @@ def add_voxel_counts(counts: ti.template(), address: ti.template(), keys: ti.typ
             elif not inside:
                 ti.atomic_add(rejected[1], 1)
             elif v != 0.0:
-                deposit(counts, address, I, c, v)
-                mass = True
-        if mass:  # (a bad row fails the load anyway)
+                positive += 1
+                if found:
+                    counts[channel_index(J, c)] += v
+        if positive > 0:  # the row counts when it has mass (a bad row fails the load anyway)
             ti.atomic_add(rejected[2], 1)

@@ -99,3 +99,10 @@ def test_bench_dynamics_tiny(tmp_path):
     # the same scans make the same training points whatever the model
     assert len({row["training_points"] for row in rows.values()}) == 1
     assert rows["static"]["cost_per_point_vs_static"] == 1.0 and all(r["min_s"] > 0 for r in rows.values())
+
+
+def test_bench_startup_tiny(tmp_path):
+    report = run_script("bench_startup", tmp_path)
+    phases = report["phases_s"]
+    assert report["scans"] == 3 and phases["total"] > 0
+    assert phases["total"] >= sum(v for k, v in phases.items() if k != "total") - 1e-6  # the phases add up

@@ -36,6 +36,19 @@ def sort_rows(a):
     return a[np.lexsort(np.round(a, 4).T[::-1])]
 
 
+def assert_recipe_training(train, hits, origin, free_res: float, ds: float):
+    """train holds the recipe's hits (down-sampled, in range) and the down-sampled free samples of
+    their beams from origin (each beam's samples and the origin once per beam)."""
+    np.testing.assert_allclose(sort_rows(train.points[train.labels == 1]), sort_rows(hits), atol=1e-5)
+    free = [origin.astype(np.float32)] * len(hits)
+    for h in hits:
+        free += beam_samples_reference(h, origin, free_res)
+    free = voxel_centroids_reference(np.array(free, np.float32), ds)
+    mine = train.points[train.labels == 0]
+    assert len(mine) == len(free)
+    np.testing.assert_allclose(sort_rows(mine), sort_rows(free), atol=1e-4)
+
+
 def test_single_beam_without_downsampling(make_map):
     m = make_map(recipe(ds_resolution=-1, free_resolution=0.5))
     train = m.training_from_scan([[2.0, 0.0, 1.0]], origin=[0.0, 0.0, 1.0])
@@ -67,15 +80,7 @@ def test_random_scan_matches_numpy_recipe(make_map, rng):
     hits = voxel_centroids_reference(points, 0.1).astype(np.float32)
     far = np.linalg.norm(hits - origin.astype(np.float32), axis=1) > 6.0
     assert train.stats.dropped_max_range == int(far.sum()) > 0
-    hits = hits[~far]
-    np.testing.assert_allclose(sort_rows(train.points[train.labels == 1]), sort_rows(hits), atol=1e-5)
-    free = [origin.astype(np.float32)] * len(hits)
-    for h in hits:
-        free += beam_samples_reference(h, origin, 0.3)
-    free = voxel_centroids_reference(np.array(free, np.float32), 0.1)
-    mine = train.points[train.labels == 0]
-    assert len(mine) == len(free)
-    np.testing.assert_allclose(sort_rows(mine), sort_rows(free), atol=1e-4)
+    assert_recipe_training(train, hits[~far], origin, free_res=0.3, ds=0.1)
 
 
 def test_nonfinite_points_are_dropped_and_counted(make_map):
@@ -144,6 +149,14 @@ def test_free_span_keeps_only_samples_near_the_hit(make_map):
         MapConfig(free_span=0.0)
 
 
+def needs_scratch_grid():
+    """Skip on backends without pointer SNodes: there cells are reduced in numpy (no scratch grid)."""
+    from tibki.runtime import pointer_snodes_supported
+
+    if not pointer_snodes_supported():
+        pytest.skip("this backend reduces cells in numpy: it has no scratch grid")
+
+
 def scratch_slot_blocks(dim: int = 3) -> int:
     """Leaf blocks held by the slot of the down-sampling scratch arena that the last build gave back
     (slots are taken last in, first out)."""
@@ -160,6 +173,7 @@ def test_cells_left_by_earlier_scans_change_nothing(make_map, rng):
     # The scratch grid is not cleared after every scan: each pass marks its cells with a mark of its
     # own. Overlapping scans whose boxes (and so the grid's key offset) differ must each still give
     # the numpy recipe's training set, and a clear comes once the stale blocks outnumber a scan's.
+    needs_scratch_grid()
     cfg = recipe(ds_resolution=0.1, free_resolution=0.3)
     m = make_map(cfg)
     origins = [np.array([0.3, -0.2, 1.1]), np.array([0.85, 0.4, 1.1]), np.array([0.3, -0.2, 1.1])]
@@ -168,15 +182,8 @@ def test_cells_left_by_earlier_scans_change_nothing(make_map, rng):
         directions /= np.linalg.norm(directions, axis=1, keepdims=True)
         points = (origin + directions * rng.uniform(0.5, 3.0 + i, (600, 1))).astype(np.float32)
         train = m.training_from_scan(points, origin=origin)
-        hits = voxel_centroids_reference(points, 0.1).astype(np.float32)
-        np.testing.assert_allclose(sort_rows(train.points[train.labels == 1]), sort_rows(hits), atol=1e-5)
-        free = [origin.astype(np.float32)] * len(hits)
-        for h in hits:
-            free += beam_samples_reference(h, origin, 0.3)
-        free = voxel_centroids_reference(np.array(free, np.float32), 0.1)
-        mine = train.points[train.labels == 0]
-        assert len(mine) == len(free)
-        np.testing.assert_allclose(sort_rows(mine), sort_rows(free), atol=1e-4)
+        assert_recipe_training(train, voxel_centroids_reference(points, 0.1).astype(np.float32), origin,
+                               free_res=0.3, ds=0.1)
     kept = scratch_slot_blocks()
     assert kept > 0  # overlapping scans of one map: the stale cells stayed
     m.training_from_scan([[5.0, 5.0, 1.0]], origin=[5.0, 4.5, 1.0])  # a tiny scan: the stale blocks dominate
@@ -186,6 +193,7 @@ def test_cells_left_by_earlier_scans_change_nothing(make_map, rng):
 def test_another_map_takes_a_scratch_slot_cleared(make_map, rng):
     # Stale cells only serve the consecutive builds of one map: a map that takes a slot another map
     # gave back marked clears it first, and then keeps just its own cells.
+    needs_scratch_grid()
     cfg = recipe(ds_resolution=0.1, free_resolution=0.3)
     first, second = make_map(cfg), make_map(cfg)
     directions = rng.normal(size=(2000, 3))
