@@ -209,7 +209,7 @@ def sim_structured_scans():
 
 
 INTEL_CONFIG = dict(dim=2, resolution=0.135, ell=0.3, free_resolution=0.135, free_margin=0.135, ds_resolution=-1,
-                    max_range=20.0)  # as bench_suite.py
+                    max_range=20.0)  # bench_suite.py's Intel figures use it too
 
 
 def intel_scans(limit: int = None):

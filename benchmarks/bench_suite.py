@@ -171,13 +171,13 @@ def worker(threads: int, tiny: bool, cache: bool = True, extras: bool = False, a
     # 2-D Intel log, counting and BKI at 0.135 m
     log_path = SHARED / "data" / "intel" / "intel-corrected.log.gz"
     if log_path.is_file():
+        from bench_insert import INTEL_CONFIG
         from tibki.readers import CarmenLog
 
         log = CarmenLog(log_path)
         records = [log[i] for i in range(60 if tiny else len(log))]
         for kernel in ("counting", "sparse"):
-            cfg = tibki.MapConfig(dim=2, kernel=kernel, resolution=0.135, ell=0.3, free_resolution=0.135,
-                                  free_margin=0.135, ds_resolution=-1, max_range=20.0)
+            cfg = tibki.MapConfig(**INTEL_CONFIG, kernel=kernel)
             m = tibki.BKIMap(cfg)
             records[0].insert_into(m, out_of_extent="drop")
             t, _ = _timed(lambda: [r.insert_into(m, out_of_extent="drop") for r in records[1:]])
