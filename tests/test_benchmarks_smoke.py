@@ -65,9 +65,11 @@ def test_bench_dask_tiny(tmp_path):
     import pytest
 
     pytest.importorskip("distributed")
-    result = load("bench_dask").main(["--tiny", "--json", str(tmp_path / "d.json")])
-    assert [c["workers"] for c in result["clusters"]] == [1, 2]
-    assert result["clusters"][0]["voxels"] == result["clusters"][1]["voxels"] == result["merge"]["voxels_out"]
+    result = load("bench_dask").main(["--tiny", "--max-workers", "2", "--json", str(tmp_path / "d.json")])
+    assert [(c["workers"], c["chunk_size"]) for c in result["clusters"]] == [(1, 4), (2, 2)]  # one chunk per worker
+    assert [c["chunk_size"] for c in result["chunk_sweep_2_workers"]] == [1]
+    runs = result["clusters"] + result["chunk_sweep_2_workers"]
+    assert {c["voxels"] for c in runs} == {result["merge"]["voxels_out"]}
 
 
 def test_bench_memory_tiny(tmp_path):

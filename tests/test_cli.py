@@ -424,3 +424,11 @@ def test_a_run_from_a_script_through_the_plan(pcd_folder, tmp_path):
     summary = FusionRun(plan, hooks=RunHooks(echo=lines.append, warn=lines.append)).run()
     assert summary["scans_fused"] == 2 and (tmp_path / "run" / "map.csv").is_file()
     assert len(lines) == 1 and lines[0].startswith("2 scans")
+
+
+def test_python_dash_m_tibki_is_the_command():
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-m", "tibki", "fuse", "--help"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and "--chunk-size" in run.stdout

@@ -65,7 +65,7 @@ def test_merge_counts_is_an_exact_order_free_sum(rng):
 
 
 def test_two_local_workers_equal_one_process(scan_folder, reference, tmp_path):
-    result = runner.invoke(app, ["fuse", str(scan_folder), "-o", str(tmp_path), "--workers", "2", "--chunk-size", "2",
+    result = runner.invoke(app, ["fuse", str(scan_folder), "-o", str(tmp_path), "--workers", "2",
                                  "--max-range", "30", "--no-progress"])
     assert result.exit_code == 0, result.output
     m = tibki.BKIMap.load(tmp_path / "map.npz")
@@ -78,6 +78,7 @@ def test_two_local_workers_equal_one_process(scan_folder, reference, tmp_path):
     np.testing.assert_allclose(table.counts, reference[1].counts, rtol=1e-5, atol=1e-6)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["scans_fused"] == SCANS and summary["voxels"] == len(reference[1])
+    assert summary["dask"]["chunk_size"] == SCANS // 2  # by default one chunk per worker thread
 
 
 def test_tiled_map_info_export_and_query_match_the_whole_map(scan_folder, reference, tmp_path):
@@ -144,8 +145,18 @@ def test_dask_options_are_checked(scan_folder, tmp_path):
     result = runner.invoke(app, ["fuse", str(scan_folder), "-o", str(tmp_path), "--workers", "2", "--tile-size", "0.3",
                                  "--no-progress"])
     assert result.exit_code == 2 and "--tile-size must exceed 2·ell" in result.output
-    result = runner.invoke(app, ["fuse", str(scan_folder), "-o", str(tmp_path), "--workers", "2", "--chunk-size", "0"])
+    result = runner.invoke(app, ["fuse", str(scan_folder), "-o", str(tmp_path), "--workers", "2", "--chunk-size", "-1"])
     assert result.exit_code == 2 and "--chunk-size" in result.output
+
+
+def test_default_chunks_are_one_per_worker_thread():
+    from tibki.distributed.fusion_run import chunk_size_for
+    from tibki.distributed.run import chunks_of
+
+    assert chunk_size_for(24, 2) == 12 and chunk_size_for(25, 2) == 13 and chunk_size_for(910, 4) == 228
+    assert chunk_size_for(3, 8) == 1 and chunk_size_for(0, 2) == 1 and chunk_size_for(5, 0) == 5
+    for scans, slots in ((24, 2), (25, 2), (910, 3), (7, 7), (3, 8)):
+        assert len(chunks_of(range(scans), chunk_size_for(scans, slots))) == min(slots, scans)
 
 
 def test_an_existing_cluster_by_scheduler_address(scan_folder, reference, cluster, tmp_path):
@@ -161,3 +172,25 @@ def test_an_existing_cluster_by_scheduler_address(scan_folder, reference, cluste
         m.destroy()
     np.testing.assert_array_equal(table.keys, reference[1].keys)
     np.testing.assert_allclose(table.counts, reference[1].counts, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.filterwarnings("ignore:Port 8787 is already in use")  # the module's cluster holds the scheduler's port
+def test_workers_leave_their_compiled_kernels_in_the_offline_cache(scan_folder, tmp_path, monkeypatch):
+    # A Dask worker process ends without finalising Taichi, which is when Taichi writes its offline
+    # cache: without ensure_taichi's exit hook every run compiled the worker's kernels again.
+    from dask.distributed import Client, LocalCluster
+
+    from tibki.distributed import tasks
+
+    cache = tmp_path / "ticache"
+    monkeypatch.setenv("TI_OFFLINE_CACHE_FILE_PATH", str(cache))  # the worker inherits it; this process does not read it again
+    local = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(local)
+    try:
+        counts, report = client.submit(tasks.fuse_chunk, DatasetSpec(str(scan_folder)), [0],
+                                       tibki.MapConfig(max_range=30.0), "raise", "cpu", 1, pure=False).result()
+        assert report.scans_fused == 1 and len(counts) > 0
+    finally:
+        client.close()
+        local.close()
+    assert [p for p in cache.rglob("*") if p.is_file()], "the worker's kernels did not reach its offline cache"

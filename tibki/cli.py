@@ -112,7 +112,8 @@ def fuse(
                                 rich_help_panel="Dask"),
     scheduler: Optional[str] = typer.Option(None, help="fuse on an existing Dask cluster, e.g. tcp://host:8786",
                                             rich_help_panel="Dask"),
-    chunk_size: int = typer.Option(25, help="scans per Dask task", rich_help_panel="Dask"),
+    chunk_size: int = typer.Option(0, help="scans per Dask task (0: one chunk per worker thread, or 25 with "
+                                      "--tile-size)", rich_help_panel="Dask"),
     tile_size: Optional[float] = typer.Option(None, help="write a tiled map of TILE_SIZE-metre tiles "
                                                          "(manifest.json + tiles/) instead of one map.npz",
                                               rich_help_panel="Dask"),

@@ -1,5 +1,6 @@
 """What Dask workers run. Pure functions of their arguments: a retried task recomputes the same
 result, and only results of finished tasks are ever merged, so nothing is counted twice."""
+import atexit
 import functools
 from dataclasses import dataclass, field
 
@@ -40,11 +41,22 @@ _OPEN_READERS = {}  # this worker's reader, by DatasetSpec
 
 
 def ensure_taichi(arch: str = "cpu", threads: int = 0) -> None:
-    """Initialise Taichi in this worker process once (a worker is its own program)."""
+    """Initialise Taichi in this worker process once (a worker is its own program), and have it finalised
+    when the process exits, so that the kernels it compiled reach Taichi's offline cache."""
     from ..runtime import init, taichi_initialized
 
     if not taichi_initialized():
         init(arch, threads=threads)
+        # Taichi writes its offline cache when its program is finalised. A Dask worker process ends
+        # without that (measured: with an empty cache folder, run after run left only the client's
+        # kernels there, and each worker compiled its own again, ~1.5 s per worker per run).
+        atexit.register(_finalize_taichi)
+
+
+def _finalize_taichi() -> None:
+    import taichi as ti
+
+    ti.reset()
 
 
 def fuse_chunk(spec: DatasetSpec, indices, config, on_error: str = "raise", arch: str = "cpu",
