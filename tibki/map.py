@@ -278,15 +278,18 @@ class BKIMap:
     def _finite_inside(self, points, labels, out_of_extent: str, stats: ScanStats, what: str, flow=None):
         """Drop (and count) non-finite points (or flow); raise on, or drop and count, points outside the
         extent. Returns (points float32, labels, flow float32 or None)."""
-        finite = np.all(np.isfinite(points), axis=1)
-        if flow is not None:
-            finite &= np.all(np.isfinite(flow), axis=1)
-        stats.dropped_nonfinite += int((~finite).sum())
-        points = points[finite]
-        labels = labels[finite] if labels is not None else None
-        flow = flow[finite] if flow is not None else None
-        inside = self._inside(points)
-        if not inside.all():
+        # Whole-array checks first: the per-row masks and the copies they index cost more than a
+        # scan's training set build, and real scans rarely need them.
+        if not (np.isfinite(points).all() and (flow is None or np.isfinite(flow).all())):
+            finite = np.all(np.isfinite(points), axis=1)
+            if flow is not None:
+                finite &= np.all(np.isfinite(flow), axis=1)
+            stats.dropped_nonfinite += int((~finite).sum())
+            points = points[finite]
+            labels = labels[finite] if labels is not None else None
+            flow = flow[finite] if flow is not None else None
+        if not self._all_inside(points):
+            inside = self._inside(points)
             if out_of_extent == "raise":
                 raise ExtentError(f"{int((~inside).sum())} {what} lie outside the map extent "
                                   f"{(self._inner_lo + self.origin_m).tolist()} … "
@@ -313,6 +316,12 @@ class BKIMap:
         points, labels, _ = self._finite_inside(points, labels, out_of_extent, ScanStats(), "training point(s)")
         self._scatter(points, labels)
         return len(points)
+
+    def _all_inside(self, points: np.ndarray) -> bool:
+        """Whether every (finite) local point is _inside: from the bounding box alone (column by
+        column: numpy's min(axis=0) of an (N, 3) array is 4× slower)."""
+        return len(points) == 0 or all(points[:, a].min() >= self._inner_lo[a] and
+                                       points[:, a].max() <= self._inner_hi[a] for a in range(points.shape[1]))
 
     def _inside(self, points: np.ndarray, reach: float = None) -> np.ndarray:
         """Which local points keep a ball of radius reach (default ℓ) plus a voxel inside the grid."""
