@@ -250,3 +250,17 @@ def test_plan_accepts_a_spatiotemporal_run_on_datasets_with_flow(tmp_path, rng):
     write_pcd(pcd / "scan_1.pcd", rng.random((20, 3)) + 1, (0, 0, 0, 1, 0, 0, 0), flow=np.zeros((20, 3)))
     assert plan_run(pcd, overrides=spatiotemporal, outdir=tmp_path / "p").reader.has_flow
     assert not plan_run(pcd, overrides=dict(num_class=3), outdir=tmp_path / "q").config.spatiotemporal
+
+
+def test_a_stride_with_scene_flow_is_noted(tmp_path, rng):
+    # a scan's flow spans one scan interval: with --stride the fused scans are several intervals apart
+    from tibki.fusion import plan_run
+
+    for i in range(4):
+        write_pcd(tmp_path / f"scan_{i + 1}.pcd", rng.random((20, 3)) + 1, (i * 0.1, 0, 0.5, 1, 0, 0, 0),
+                  labels=np.full(20, 1), flow=np.full((20, 3), 0.1))
+    overrides = dict(spatiotemporal=True, num_class=3, moving_classes=[1])
+    noted = plan_run(tmp_path, overrides=overrides, stride=2).notes
+    assert any("--stride 2 with scene flow" in line for line in noted), noted
+    assert not any("--stride" in line for line in plan_run(tmp_path, overrides=overrides).notes)
+    assert not any("--stride" in line for line in plan_run(tmp_path, stride=2).notes)  # a static map ignores flow

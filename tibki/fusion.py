@@ -98,6 +98,11 @@ def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files
     for name in exports:
         check_export(name, config.dim)
     indices = select_scans(len(reader), scans, stride, dataset)
+    if config.spatiotemporal and stride > 1:
+        notes.append(f"note: --stride {stride} with scene flow: a scan's flow is its motion over one scan interval, "
+                     f"and the map moves the last scan's moving points by it, while the next scan fused is {stride} "
+                     f"intervals later: moving objects lag behind their points (fuse every scan, or give the flow "
+                     f"over {stride} intervals)")
     config, placement = fit_to_data(config, dataset_origins(reader, indices))
     if placement:
         notes.append(placement)
