@@ -113,7 +113,8 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
                        key_lo: Keys,
                        sums: ti.types.ndarray(dtype=ti.f64, ndim=2),
                        label_counts: ti.types.ndarray(dtype=ti.i32, ndim=2),
-                       offsets: ti.types.ndarray(dtype=ti.i32, ndim=1), out: Points, mark: ti.i32):
+                       offsets: ti.types.ndarray(dtype=ti.i32, ndim=1), out: Points, mark: ti.i32,
+                       origin_samples: ti.types.ndarray(dtype=ti.i32, ndim=1)):
     """Free samples of every beam origin → end: at d = r, 2r, … while d < l, one at l − r, plus the origin.
 
     The first hit_beams beams end at a hit and stop `margin` short of it (l = range − margin;
@@ -122,6 +123,12 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
     the samples within span of its end (the same lattice d = k·r, the origin only if l ≤ span). Modes: MARK and
     ACCUMULATE work on slots (MARK with `mark`); COUNT writes each beam's sample count to offsets[b];
     WRITE stores beam b's samples at out[offsets[b]…] (offsets exclusive prefix sums).
+    origin_samples[0] (0 on entry) counts the origin's samples in ACCUMULATE mode.
+
+    The origin is one cell that every beam samples: MARK reads it before writing it, and ACCUMULATE
+    counts its samples and adds them to its slot once, after the beams (all beams' atomics on one
+    cell from every thread, before: they were most of this pass). The sums are the same: n copies of
+    one float32 coordinate add up exactly in float64.
     """
     dim = ti.static(len(slots.shape))
     o = ti.Vector([origin[a] for a in ti.static(range(dim))])
@@ -134,7 +141,13 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
         n = 0
         d = free_res
         if span <= 0.0 or length <= span:
-            _free_sample(slots, o, 0, b, mode, inv_ds, key_lo, sums, label_counts, offsets, out, mark, dim)
+            if ti.static(mode == MARK):
+                if slots[_slot_index(o, inv_ds, key_lo, dim)] != mark:
+                    slots[_slot_index(o, inv_ds, key_lo, dim)] = mark
+            elif ti.static(mode == ACCUMULATE):
+                ti.atomic_add(origin_samples[0], 1)
+            else:
+                _free_sample(slots, o, 0, b, mode, inv_ds, key_lo, sums, label_counts, offsets, out, mark, dim)
             n = 1
         else:
             d = ti.max(free_res, ti.ceil((length - span) / free_res) * free_res)
@@ -148,3 +161,9 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
             n += 1
         if ti.static(mode == COUNT):
             offsets[b] = n
+    if ti.static(mode == ACCUMULATE):  # the origin's samples, all at once (after the beams' loop)
+        if origin_samples[0] > 0:
+            s = slots[_slot_index(o, inv_ds, key_lo, dim)] - 1
+            for a in ti.static(range(dim)):
+                sums[s, a] += ti.cast(origin_samples[0], ti.f64) * ti.cast(o[a], ti.f64)
+            label_counts[s, 0] += origin_samples[0]

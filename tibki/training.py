@@ -211,19 +211,19 @@ class TrainingBuilder:
         if self.ds > 0 and not self.host_downsampling:
             centroids, _ = self._reduce_cells(1, lambda mode, sums, label_counts, mark: ds_kernels.visit_free_samples(
                 self._scratch().field, beam_ends, origin, *beam_args, mode, self._inv_ds, self._scratch().field_key_lo, sums,
-                label_counts, no_offsets, no_points, mark))
+                label_counts, no_offsets, no_points, mark, np.zeros(1, np.int32)))
             return centroids
         # No down-sampling: count the samples of each beam, then write them all.
         dummy_slots = self._scratch().field
         counts = np.zeros(len(beam_ends), np.int32)
         no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, 1), np.int32)
         ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, *beam_args, ds_kernels.COUNT, np.float32(1),
-                                      np.zeros(self.dim, np.int32), no_sums, no_counts, counts, no_points, 0)
+                                      np.zeros(self.dim, np.int32), no_sums, no_counts, counts, no_points, 0, no_offsets)
         offsets = np.zeros(len(beam_ends), np.int32)
         np.cumsum(counts[:-1], out=offsets[1:])
         out = np.empty((int(counts.sum()), self.dim), np.float32)
         ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, *beam_args, ds_kernels.WRITE, np.float32(1),
-                                      np.zeros(self.dim, np.int32), no_sums, no_counts, offsets, out, 0)
+                                      np.zeros(self.dim, np.int32), no_sums, no_counts, offsets, out, 0, no_offsets)
         if self.ds > 0:  # host down-sampling (dense layout)
             return host_cell_centroids(out, np.zeros(len(out), np.int32), self._inv_ds, 1)[0]
         return out
