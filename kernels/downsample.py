@@ -126,9 +126,9 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
     origin_samples[0] (0 on entry) counts the origin's samples in ACCUMULATE mode.
 
     The origin is one cell that every beam samples: MARK reads it before writing it, and ACCUMULATE
-    counts its samples and adds them to its slot once, after the beams (all beams' atomics on one
-    cell from every thread, before: they were most of this pass). The sums are the same: n copies of
-    one float32 coordinate add up exactly in float64.
+    counts its samples and adds them to its slot once, after the beams, instead of four atomics per
+    beam on one cell from every thread (a 131k-beam scan's build: ~5 ms less, alternated A/B).
+    n·origin is what n additions of the origin give: n copies of a float32 add up exactly in float64.
     """
     dim = ti.static(len(slots.shape))
     o = ti.Vector([origin[a] for a in ti.static(range(dim))])
