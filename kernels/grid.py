@@ -133,6 +133,7 @@ class Arena:
         self.free_slots = list(range(slots - 1, -1, -1))
         self.marks = [0] * slots  # per slot, the last cell mark handed out (Grid.next_mark)
         self.left_marked_by = [None] * slots  # per slot, who gave it back with its cells uncleared (Grid.take_for)
+        self.owed_clears = {}  # slot → the grid given back without its clear (release_grid)
         global _trees_built
         if layout == "sparse":  # the heap corruption that caps trees was measured with pointer trees only
             _trees_built += 1
@@ -156,6 +157,7 @@ class Arena:
             else:
                 _undestroyed_trees.append(self.tree)
             self.tree = None
+            self.owed_clears.clear()
 
 
 class PoolFullError(ValueError):
@@ -414,15 +416,27 @@ def acquire_grid(grid_type, dim: int, extent_voxels, key_lo, channels: int, dtyp
         else:
             arena = Arena(dim, needed, channels, dtype, SLOTS_PER_ARENA if layout == "sparse" else 1, layout)
             _arenas.append(arena)
+    settle_clears(arena)
     return grid_type(arena=arena, slot=arena.free_slots.pop(), key_lo=np.asarray(key_lo, dtype=np.int32),
                      voxels=voxels, budget=budget)
 
 
 def release_grid(grid: Grid, cleared: bool = False) -> None:
-    """Clear a grid (unless the caller just did) and give its slot back to the arena."""
+    """Give a grid's slot back to its arena. Unless the caller just cleared it, the grid owes a clear,
+    which runs before the arena next hands out a slot (settle_clears): a new grid starts empty, and
+    the memory of the old one serves it. A process that ends first skips the clear: it is a kernel
+    launch whose first run in a process loads its code (measured: 0.18 s of a 2 s `tibki fuse`, for
+    the map destroyed at its end)."""
     if not cleared:
-        grid.clear()
+        grid.arena.owed_clears[grid.slot] = grid
     grid.arena.free_slots.append(grid.slot)
+
+
+def settle_clears(arena: Arena) -> None:
+    """Clear the grids given back to this arena without their clear."""
+    while arena.owed_clears:
+        _, grid = arena.owed_clears.popitem()
+        grid.clear()
 
 
 def trees_built() -> int:

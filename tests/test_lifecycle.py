@@ -90,3 +90,35 @@ def test_tree_limit_is_a_clear_error_not_a_crash():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env,
                          cwd=CHILD_CWD)
     assert "TIBKI_MAX_TREES=1" in out.stdout and "destroy maps" in out.stdout
+
+
+def test_a_destroyed_map_is_cleared_before_its_tree_serves_another():
+    # Destroying a map only owes its slot a clear (a process that ends next skips it); the clear runs
+    # before the arena hands out a slot again, for every slot that owes one, so the memory is reused.
+    from tibki.kernels import extract
+    from tibki.runtime import pointer_snodes_supported
+
+    if not pointer_snodes_supported():
+        pytest.skip("slot ranges of a pointer tree")
+    a, b = BKIMap(MapConfig()), BKIMap(MapConfig())
+    arena = a._grid.arena
+    if b._grid.arena is not arena:  # a took the last free slot of its arena (maps of earlier tests alive)
+        a.destroy()
+        b.destroy()
+        pytest.skip("the two maps landed in two arenas")
+    ranges = [(g.index_lo, g.index_hi) for g in (a._grid, b._grid)]
+    for m in (a, b):
+        m.insert_training([[0.05, 0.05, 0.05]], [1])
+    a.destroy()
+    b.destroy()
+
+    def blocks(lo_hi):
+        return int(extract.count_blocks(arena.levels[-1], arena.leaf, *lo_hi))
+
+    assert [blocks(r) for r in ranges] != [0, 0] and len(arena.owed_clears) == 2
+    c = BKIMap(MapConfig())
+    try:
+        assert c._grid.arena is arena and not arena.owed_clears
+        assert [blocks(r) for r in ranges] == [0, 0] and c.num_observed() == 0
+    finally:
+        c.destroy()

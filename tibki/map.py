@@ -110,8 +110,9 @@ class BKIMap:
     def destroy(self) -> None:
         """Free the map's Taichi fields; the map cannot be used afterwards.
 
-        The cleared SNode tree is kept for the next map of the same geometry (Taichi never
-        returns sparse memory to the OS, and building many trees is unsafe in Taichi 1.7.4).
+        The SNode tree is kept for the next map of the same geometry (Taichi never returns sparse
+        memory to the OS, and building many trees is unsafe in Taichi 1.7.4); the map's slot is
+        cleared before the tree next serves a map (kernels/grid.release_grid), so its memory serves that one.
         """
         self._release()
 
