@@ -422,14 +422,28 @@ def acquire_grid(grid_type, dim: int, extent_voxels, key_lo, channels: int, dtyp
 
 
 def release_grid(grid: Grid, cleared: bool = False) -> None:
-    """Give a grid's slot back to its arena. Unless the caller just cleared it, the grid owes a clear,
-    which runs before the arena next hands out a slot (settle_clears): a new grid starts empty, and
-    the memory of the old one serves it. A process that ends first skips the clear: it is a kernel
-    launch whose first run in a process loads its code (measured: 0.18 s of a 2 s `tibki fuse`, for
-    the map destroyed at its end)."""
+    """Clear a grid (unless the caller just did) and give its slot back to the arena. After
+    defer_clears() the clear is owed instead (see there)."""
     if not cleared:
-        grid.arena.owed_clears[grid.slot] = grid
+        if _clears_deferred:
+            grid.arena.owed_clears[grid.slot] = grid
+        else:
+            grid.clear()
     grid.arena.free_slots.append(grid.slot)
+
+
+def defer_clears(deferred: bool = True) -> None:
+    """From now on a released grid owes its clear, which runs before its arena next hands out a slot
+    (settle_clears): a new grid still starts empty, and the old one's memory serves it, but a process
+    that ends first skips the clear. A clear is a kernel launch whose first run in a process loads its
+    code: 0.18 s of a 2 s `tibki fuse`, for the map destroyed at its end. For processes that end after
+    one job (the `tibki` command): with clears deferred in the test process, which builds many trees,
+    Taichi aborted while finalising a new tree (the heap trouble in the notes of Arena)."""
+    global _clears_deferred
+    _clears_deferred = deferred
+
+
+_clears_deferred = False
 
 
 def settle_clears(arena: Arena) -> None:

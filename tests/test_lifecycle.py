@@ -92,14 +92,27 @@ def test_tree_limit_is_a_clear_error_not_a_crash():
     assert "TIBKI_MAX_TREES=1" in out.stdout and "destroy maps" in out.stdout
 
 
-def test_a_destroyed_map_is_cleared_before_its_tree_serves_another():
-    # Destroying a map only owes its slot a clear (a process that ends next skips it); the clear runs
-    # before the arena hands out a slot again, for every slot that owes one, so the memory is reused.
-    from tibki.kernels import extract
+def test_deferred_clears_run_before_the_tree_serves_another_map():
+    # With clears deferred (the tibki command's process), destroying a map only owes its slot a clear
+    # (a process that ends next skips it); the clear runs before the arena hands out a slot again, for
+    # every slot that owes one, so the memory is reused.
+    from tibki.kernels import grid as grids
     from tibki.runtime import pointer_snodes_supported
 
     if not pointer_snodes_supported():
         pytest.skip("slot ranges of a pointer tree")
+    grids.defer_clears()
+    try:
+        owed_clears_are_settled()
+    finally:  # the rest of this process clears at once again, nothing owed
+        grids.defer_clears(False)
+        for arena in grids._arenas:
+            grids.settle_clears(arena)
+
+
+def owed_clears_are_settled():
+    from tibki.kernels import extract
+
     a, b = BKIMap(MapConfig()), BKIMap(MapConfig())
     arena = a._grid.arena
     if b._grid.arena is not arena:  # a took the last free slot of its arena (maps of earlier tests alive)

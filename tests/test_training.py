@@ -157,20 +157,14 @@ def needs_scratch_grid():
         pytest.skip("this backend reduces cells in numpy: it has no scratch grid")
 
 
-def scratch_arena(dim: int = 3):
-    """The arena of the down-sampling scratch grids."""
-    from tibki.kernels import grid as grids
-
-    return next(a for a in grids._arenas if a.tree is not None and a.channels == 0 and a.dim == dim
-                and a.layout == "sparse")
-
-
 def scratch_slot_blocks(dim: int = 3) -> int:
     """Leaf blocks held by the slot of the down-sampling scratch arena that the last build gave back
     (slots are taken last in, first out)."""
     from tibki.kernels import extract
+    from tibki.kernels import grid as grids
 
-    arena = scratch_arena(dim)
+    arena = next(a for a in grids._arenas if a.tree is not None and a.channels == 0 and a.dim == dim
+                 and a.layout == "sparse")
     lo = arena.free_slots[-1] * arena.slot_shape[0]
     return int(extract.count_blocks(arena.levels[-1], arena.leaf, lo, lo + arena.slot_shape[0]))
 
@@ -192,11 +186,8 @@ def test_cells_left_by_earlier_scans_change_nothing(make_map, rng):
                                free_res=0.3, ds=0.1)
     kept = scratch_slot_blocks()
     assert kept > 0  # overlapping scans of one map: the stale cells stayed
-    m.training_from_scan([[5.0, 5.0, 1.0]], origin=[5.0, 4.5, 1.0])  # a tiny scan: the stale blocks dominate,
-    arena = scratch_arena()
-    assert arena.free_slots[-1] in arena.owed_clears  # so the slot owes a clear, which the next build settles
-    m.training_from_scan([[5.0, 5.0, 1.0]], origin=[5.0, 4.5, 1.0])
-    assert 0 < scratch_slot_blocks() <= 8 < kept  # only the tiny scan's own cells
+    m.training_from_scan([[5.0, 5.0, 1.0]], origin=[5.0, 4.5, 1.0])  # a tiny scan: the stale blocks dominate
+    assert scratch_slot_blocks() == 0 < kept
 
 
 def test_another_map_takes_a_scratch_slot_cleared(make_map, rng):

@@ -335,5 +335,8 @@ def _exit_on_sigterm(signum, frame) -> None:
 
 def main() -> None:
     """Entry point of the `tibki` command."""
+    from tibki.kernels.grid import defer_clears
+
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    defer_clears()  # the process ends after its command: a map destroyed at the end need not be cleared
     app()

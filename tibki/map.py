@@ -111,8 +111,8 @@ class BKIMap:
         """Free the map's Taichi fields; the map cannot be used afterwards.
 
         The SNode tree is kept for the next map of the same geometry (Taichi never returns sparse
-        memory to the OS, and building many trees is unsafe in Taichi 1.7.4); the map's slot is
-        cleared before the tree next serves a map (kernels/grid.release_grid), so its memory serves that one.
+        memory to the OS, and building many trees is unsafe in Taichi 1.7.4), its slot cleared for
+        that map (at once, or before the tree next serves a map once kernels/grid.defer_clears ran).
         """
         self._release()
 
