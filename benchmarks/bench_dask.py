@@ -109,7 +109,9 @@ def whole_processes(dataset: Path, rounds: int, workers: int = 2) -> dict:
                 command = [sys.executable, "-m", "tibki", "fuse", str(dataset), "-o", str(outdir), "--no-progress",
                            *extra]
                 start = time.perf_counter()
-                subprocess.run(command, check=True, capture_output=True)
+                # (run in tmp, not the repository's root: there `-m tibki` would find the source folder
+                # tibki/, which lacks tibki.kernels, before an installed, non-editable tibki)
+                subprocess.run(command, check=True, capture_output=True, cwd=tmp)
                 times[name].append(time.perf_counter() - start)
                 shutil.rmtree(outdir)
     result = {"dataset": dataset.name, "rounds": rounds, "seconds": times}

@@ -426,9 +426,12 @@ def test_a_run_from_a_script_through_the_plan(pcd_folder, tmp_path):
     assert len(lines) == 1 and lines[0].startswith("2 scans")
 
 
-def test_python_dash_m_tibki_is_the_command():
+def test_python_dash_m_tibki_is_the_command(tmp_path):
     import subprocess
     import sys
 
-    run = subprocess.run([sys.executable, "-m", "tibki", "fuse", "--help"], capture_output=True, text=True, timeout=120)
+    # (from another folder: in the repository's root `-m tibki` would find the source folder tibki/,
+    # which lacks tibki.kernels, before an installed, non-editable tibki)
+    run = subprocess.run([sys.executable, "-m", "tibki", "fuse", "--help"], capture_output=True, text=True,
+                         timeout=120, cwd=tmp_path)
     assert run.returncode == 0 and "--chunk-size" in run.stdout
