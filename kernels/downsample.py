@@ -132,6 +132,7 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
     """
     dim = ti.static(len(slots.shape))
     o = ti.Vector([origin[a] for a in ti.static(range(dim))])
+    origin_cell = _slot_index(o, inv_ds, key_lo, dim)  # (MARK and ACCUMULATE; the others ignore it)
     for b in range(beam_ends.shape[0]):
         x = ti.Vector([beam_ends[b, a] for a in ti.static(range(dim))])
         length = (x - o).norm()
@@ -142,8 +143,8 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
         d = free_res
         if span <= 0.0 or length <= span:
             if ti.static(mode == MARK):
-                if slots[_slot_index(o, inv_ds, key_lo, dim)] != mark:
-                    slots[_slot_index(o, inv_ds, key_lo, dim)] = mark
+                if slots[origin_cell] != mark:
+                    slots[origin_cell] = mark
             elif ti.static(mode == ACCUMULATE):
                 ti.atomic_add(origin_samples[0], 1)
             else:
@@ -163,7 +164,7 @@ def visit_free_samples(slots: ti.template(), beam_ends: Points, origin: ti.types
             offsets[b] = n
     if ti.static(mode == ACCUMULATE):  # the origin's samples, all at once (after the beams' loop)
         if origin_samples[0] > 0:
-            s = slots[_slot_index(o, inv_ds, key_lo, dim)] - 1
+            s = slots[origin_cell] - 1
             for a in ti.static(range(dim)):
                 sums[s, a] += ti.cast(origin_samples[0], ti.f64) * ti.cast(o[a], ti.f64)
             label_counts[s, 0] += origin_samples[0]
