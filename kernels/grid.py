@@ -12,11 +12,14 @@ grids of one rank, class count and dtype share an arena: one tree with SLOTS_PER
 slots stacked along axis 0. A grid is a slot; destroying a map clears its slot for the next.
 """
 import contextlib
+import dataclasses
+import os
 from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
 
+from . import pointer_memory
 from .address import DIRECT
 from .hashed import HashedBlocks
 from .keys import BITS
@@ -49,11 +52,23 @@ SMALL_LEAF = {3: 2}
 @dataclass(frozen=True)
 class GridBudget:
     """What grids may allocate: sparse trees in a process (Taichi 1.7.x crashes after some 16-30,
-    cf. taichi #8750) and bytes of one dense window or hashed pool. The caller chooses; tibki reads
-    TIBKI_MAX_TREES and TIBKI_DENSE_BYTES (tibki.runtime.grid_budget)."""
+    cf. taichi #8750), bytes of one dense window or hashed pool, and bytes of Taichi's pointer memory
+    (kernels/pointer_memory.py). The caller chooses; tibki reads TIBKI_MAX_TREES, TIBKI_DENSE_BYTES and
+    TIBKI_POINTER_BYTES (tibki.runtime.grid_budget)."""
 
     max_trees: int = 12
-    dense_bytes: int = 2 * 1024 ** 3
+    dense_bytes: int = dataclasses.field(default_factory=lambda: default_dense_bytes())
+    pointer_bytes: int = pointer_memory.POINTER_BYTES_LIMIT  # all pointer trees of the process, on the CPU
+
+
+def default_dense_bytes() -> int:
+    """Half the machine's physical memory, at least 2 GiB: a dense window or hashed pool lives in memory
+    of its own (not Taichi's pointer memory), so what bounds it is the machine."""
+    try:
+        physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        physical = 0
+    return max(2 * 1024 ** 3, physical // 2)
 
 
 DEFAULT_BUDGET = GridBudget()
@@ -138,6 +153,11 @@ class Arena:
         if layout == "sparse":  # the heap corruption that caps trees was measured with pointer trees only
             _trees_built += 1
 
+    @property
+    def leaf_block_bytes(self) -> int:
+        """Bytes of one leaf block (4-byte values)."""
+        return block_bytes(self.dim, self.leaf, self.channels)
+
     def fits(self, dim: int, channels: int, dtype, shape: tuple, layout: str = "sparse") -> bool:
         """Whether a free slot of this arena can hold a grid of this kind and shape."""
         kind = (self.dim, self.channels, self.dtype, self.leaf, self.layout)
@@ -152,6 +172,7 @@ class Arena:
         """Destroy the tree; every grid of this arena becomes invalid. Metal and OpenGL cannot destroy
         SNode trees (Taichi 1.7.4): there the tree is only dropped, and its memory stays allocated."""
         if self.tree is not None:
+            pointer_memory.retire(self)
             if trees_can_be_destroyed():
                 self.tree.destroy()
             else:

@@ -80,6 +80,21 @@ def blocks_touched(points: np.ndarray, inv_res: float, key_lo: np.ndarray, radiu
     return unique_blocks(blocks)
 
 
+def blocks_in_box(points: np.ndarray, inv_res: float, key_lo: np.ndarray, radius: float, leaf: int,
+                  grid_voxels) -> int:
+    """An upper bound of len(blocks_touched(…)) from the points' bounding box alone (cheap)."""
+    if len(points) == 0:
+        return 0
+    margin = radius + 1.0 if radius > 0 else 0.0
+    hi_voxel = np.asarray(grid_voxels, np.int64) - 1
+    lo = np.array([points[:, a].min() for a in range(points.shape[1])], np.float64) * inv_res
+    hi = np.array([points[:, a].max() for a in range(points.shape[1])], np.float64) * inv_res
+    lo = np.clip(np.floor(lo - margin).astype(np.int64) - key_lo, 0, hi_voxel) // leaf
+    hi = np.clip(np.floor(hi + margin).astype(np.int64) - key_lo, 0, hi_voxel) // leaf
+    per_point = int(np.prod(np.minimum(hi - lo + 1, int(2 * margin) // leaf + 2 if margin else 1)))
+    return int(min(float(np.prod(hi - lo + 1, dtype=np.float64)), float(len(points)) * per_point))
+
+
 @ti.data_oriented
 class HashedBlocks:
     """The block table of one hashed grid: block coordinates → pool slot, on the device and the host."""

@@ -14,7 +14,7 @@ scans are down-sampled in numpy: the scratch-grid passes need pointer SNodes).
 """
 import numpy as np
 
-from . import extract
+from . import extract, pointer_memory
 from .grid import (DEFAULT_BUDGET, Grid, GridBudget, PoolFullError, _arenas, _hashed_arena, acquire_grid,
                    check_pool_budget, copy_blocks, deactivate_levels, quiet_taichi_log, zero_blocks)
 
@@ -26,8 +26,26 @@ class PointerGrid(Grid):
     indexed_by_key = True
     downsamples_on_host = False
 
-    def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None) -> None:
-        """Nothing to do: a pointer grid activates blocks as kernels write them."""
+    def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None, bound_of=None) -> None:
+        """A pointer grid activates blocks as kernels write them; this only checks that Taichi's pointer
+        memory can take them (kernels/pointer_memory.py), and raises PointerMemoryError (a ValueError)
+        when it cannot. bound_of(leaf), when given, is a cheap upper bound of the blocks blocks_of(leaf)
+        names; the exact blocks are computed only when that bound does not fit."""
+        if not pointer_memory.applies():
+            return
+        budget = budget or self.budget
+        if bound_of is not None:
+            try:
+                pointer_memory.check_growth(self.arena, _arenas, int(bound_of(self.leaf)), budget.pointer_bytes)
+                return
+            except pointer_memory.PointerMemoryError:
+                pass  # count exactly
+        blocks = np.asarray(blocks_of(self.leaf), np.int64)
+        if len(blocks):
+            blocks = blocks.copy()
+            blocks[:, 0] += self.index_lo // self.leaf  # grid blocks → the field's (this slot's range)
+        new = pointer_memory.new_blocks_among(self.arena, blocks)
+        pointer_memory.check_growth(self.arena, _arenas, new, budget.pointer_bytes)
 
     def observed_count(self) -> int:
         """Voxels with positive mass."""
@@ -142,7 +160,7 @@ class DenseWindow(_NumberedBlocks):
     layout = "dense"
     indexed_by_key = True
 
-    def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None) -> None:
+    def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None, bound_of=None) -> None:
         """Nothing to do: every block of the window exists."""
 
 
@@ -161,7 +179,7 @@ class HashedPool(_NumberedBlocks):
         blocks = self.arena.table.blocks[:self.blocks_in_use()]
         return np.lexsort(np.asarray(blocks).T[::-1])
 
-    def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None) -> None:
+    def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None, bound_of=None) -> None:
         """Give the blocks blocks_of(leaf) names ((n, dim) grid blocks, unique) pool slots, growing the
         pool when full.
 

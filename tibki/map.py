@@ -4,18 +4,20 @@ Occupancy (num_class = 2: Beta) and semantic (Dirichlet over K classes, 0 = free
 2-D or 3-D, with the sparse kernel or the counting sensor model. The map owns its
 SNode trees (FieldsBuilder) and frees them on destroy().
 """
+import warnings
 import weakref
 
 import numpy as np
 import taichi as ti
 
 from .config import DEFAULT_EXTENT_AT_0_1, MapConfig
-from .errors import ExtentError, ScanError
+from .errors import ExtentError, InputWarning, ScanError
 from .kernels import continuous as continuous_kernels
 from .kernels import extract as extract_kernels
 from .kernels import scatter as scatter_kernels
 from .kernels.grid import PoolFullError, release_grid
-from .kernels.hashed import blocks_touched, unique_blocks
+from .kernels.pointer_memory import PointerMemoryError
+from .kernels.hashed import blocks_in_box, blocks_touched, unique_blocks
 from .kernels.storage import make_grid
 from .runtime import budget_hint, grid_budget, pointer_snodes_supported, require_taichi
 from .scan_input import apply_pose, as_flow, as_labels, as_origin, as_points
@@ -337,7 +339,9 @@ class BKIMap:
         labels = np.ascontiguousarray(labels, dtype=np.int32)
         sparse = self.config.kernel == "sparse"
         radius = self.config.ell / self.resolution if sparse else 0.0  # in voxels
-        self._reserve(lambda lo, leaf: blocks_touched(points, self._inv_res, lo, radius, leaf, self._grid.shape))
+        self._reserve(lambda lo, leaf: blocks_touched(points, self._inv_res, lo, radius, leaf, self._grid.shape),
+                      bound_of=lambda lo, leaf: blocks_in_box(points, self._inv_res, lo, radius, leaf,
+                                                              self._grid.shape))
         grid = self._grid
         if sparse:
             scatter_kernels.scatter_ball(grid.field, grid.address, points, labels, NO_SPEEDS, self._field_key_lo,
@@ -351,19 +355,47 @@ class BKIMap:
             self._bins = None
         self.training_inserted += len(points)
 
-    def _reserve(self, blocks_of, grid=None) -> None:
+    def _reserve(self, blocks_of, grid=None, bound_of=None) -> None:
         """Storage for the blocks blocks_of(key_lo, leaf) names, before a kernel writes them (the hashed
-        layout gives them pool slots; the others need none), in the counts grid or the grid given."""
+        layout gives them pool slots; the sparse one checks that Taichi's pointer memory can take them,
+        with bound_of(key_lo, leaf) as a cheap upper bound of their number), in the counts grid or the
+        grid given."""
+        key_lo = self._key_lo.astype(np.int64)
+        bound = (lambda leaf: bound_of(key_lo, leaf)) if bound_of is not None else None
         try:
-            (grid or self._grid).reserve(lambda leaf: blocks_of(self._key_lo.astype(np.int64), leaf),
-                                         may_grow=not any(v.alive for v in self._views), budget=grid_budget())
+            (grid or self._grid).reserve(lambda leaf: blocks_of(key_lo, leaf),
+                                         may_grow=not any(v.alive for v in self._views), budget=grid_budget(),
+                                         bound_of=bound)
         except PoolFullError as exc:
             raise ExtentError(f"{exc}, and a view() of this map exists: growing the pool would move the "
                               f"map's fields under kernels compiled against the view. Create the map with "
                               f"MapConfig(pool_blocks=…) of at least {exc.needed}, or drop its views "
                               f"first") from None
+        except PointerMemoryError as exc:
+            if grid is None and self._temporal is None and not any(v.alive for v in self._views):
+                self._move_to_hashed(exc)
+                return self._reserve(blocks_of, bound_of=bound_of)
+            raise ExtentError(f"{exc} (TIBKI_POINTER_BYTES={grid_budget().pointer_bytes} sets this limit)") from None
         except ValueError as exc:
             raise ExtentError(f"{exc}: raise TIBKI_DENSE_BYTES or map less at once") from None
+
+    def _move_to_hashed(self, why: Exception) -> None:
+        """Move the counts from the pointer grid into a hashed pool of the same extent (the pool lives in
+        memory of its own, bounded by TIBKI_DENSE_BYTES, not by Taichi's pointer memory) and go on there."""
+        warnings.warn(InputWarning(f"the map outgrows Taichi's pointer memory ({why}); it moves to the hashed "
+                                   f"layout and goes on"))
+        keys, counts, _, _ = self._grid.compact(self._field_key_lo)  # local keys
+        old = self._grid
+        try:
+            self._grid = make_grid("hashed", self.dim, old.shape, self._key_lo, self.num_class, ti.f32,
+                                   pool_blocks=self.config.pool_blocks, budget=grid_budget())
+        except ValueError as exc:
+            raise ExtentError(budget_hint(exc)) from None
+        release_grid(old)
+        self.layout = "hashed"
+        self._field_key_lo = self._grid.field_key_lo
+        if len(keys):
+            self._add_rows(keys, counts)
 
     # --- output --------------------------------------------------------------------
     def num_observed(self) -> int:

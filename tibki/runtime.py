@@ -53,11 +53,13 @@ def running_arch() -> str:
 
 def grid_budget():
     """The kernels' GridBudget from the environment: TIBKI_MAX_TREES (sparse trees in a process,
-    default 12) and TIBKI_DENSE_BYTES (bytes of one dense window or hashed pool, default 2 GiB)."""
+    default 12), TIBKI_DENSE_BYTES (bytes of one dense window or hashed pool, default half the physical memory, at least 2 GiB) and
+    TIBKI_POINTER_BYTES (Taichi's pointer memory in a process on the CPU, default 1.875 GiB)."""
     from .kernels.grid import DEFAULT_BUDGET, GridBudget
 
     return GridBudget(max_trees=int(os.environ.get("TIBKI_MAX_TREES", DEFAULT_BUDGET.max_trees)),
-                      dense_bytes=int(float(os.environ.get("TIBKI_DENSE_BYTES", DEFAULT_BUDGET.dense_bytes))))
+                      dense_bytes=int(float(os.environ.get("TIBKI_DENSE_BYTES", DEFAULT_BUDGET.dense_bytes))),
+                      pointer_bytes=int(float(os.environ.get("TIBKI_POINTER_BYTES", DEFAULT_BUDGET.pointer_bytes))))
 
 
 def budget_hint(exc: Exception) -> str:

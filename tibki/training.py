@@ -16,6 +16,8 @@ import taichi as ti
 
 from .kernels import downsample as ds_kernels
 from .kernels.grid import Grid, release_grid
+from .kernels.hashed import blocks_in_box, unique_blocks
+from .kernels.pointer_memory import PointerMemoryError
 from .kernels.storage import make_grid
 from .runtime import budget_hint, grid_budget
 
@@ -57,12 +59,14 @@ def _cut_beams(ends: np.ndarray, origin: np.ndarray, max_range: float) -> np.nda
     return (origin + offsets * np.minimum(1.0, max_range / np.maximum(lengths, 1e-30))).astype(np.float32)
 
 
-def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labels: int, values=None):
+def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labels: int, values=None,
+                        weights=None):
     """(centroids float32, majority labels) per cell floor(x · inv_ds) (float32 arithmetic, as the
     kernels); sums in float64; ties go to the lowest label. The numpy twin of the scratch-grid passes.
 
     With values ((N, m), e.g. scene flow) a third result: their mean per cell, float32, over all the
-    cell's points (as PCL's VoxelGrid averages every field)."""
+    cell's points (as PCL's VoxelGrid averages every field). weights (N,) integers count each point
+    that many times (the down-sampled free samples' origin)."""
     from .kernels.keys import unique_rows
 
     if len(points) == 0:
@@ -71,10 +75,11 @@ def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labe
     cells = np.floor(points * np.float32(inv_ds)).astype(np.int64)
     _, inverse = unique_rows(cells)
     count = int(inverse.max()) + 1
-    totals = np.bincount(inverse, minlength=count).astype(np.float64)
-    centroids = np.column_stack([np.bincount(inverse, weights=points[:, a].astype(np.float64), minlength=count)
-                                 for a in range(points.shape[1])]) / totals[:, None]
-    votes = np.bincount(inverse * num_labels + labels, minlength=count * num_labels).reshape(count, num_labels)
+    w = None if weights is None else np.asarray(weights, np.float64)
+    totals = np.bincount(inverse, weights=w, minlength=count).astype(np.float64)
+    centroids = np.column_stack([np.bincount(inverse, weights=points[:, a].astype(np.float64) * (1 if w is None else w),
+                                             minlength=count) for a in range(points.shape[1])]) / totals[:, None]
+    votes = np.bincount(inverse * num_labels + labels, weights=w, minlength=count * num_labels).reshape(count, num_labels)
     result = centroids.astype(np.float32), votes.argmax(axis=1).astype(np.int32)
     if values is None:
         return result
@@ -188,60 +193,121 @@ class TrainingBuilder:
             flow = np.concatenate([flow, np.zeros((len(free), self.dim), np.float32)]).astype(np.float32)
         return TrainingSet(points=points, labels=all_labels, stats=stats, flow=flow)
 
-    def downsample(self, points: np.ndarray, labels: np.ndarray, num_class: int):
-        """Centroid and majority label per ds_resolution cell."""
+    def downsample(self, points: np.ndarray, labels: np.ndarray, num_class: int, lead_weight: int = 1):
+        """Centroid and majority label per ds_resolution cell (points[0] counts lead_weight times)."""
         points = np.ascontiguousarray(points, dtype=np.float32)
         labels = np.ascontiguousarray(labels, dtype=np.int32)
-        if self.host_downsampling:
-            return host_cell_centroids(points, labels, self._inv_ds, num_class)
-        return self._reduce_cells(num_class, lambda mode, sums, label_counts, mark: ds_kernels.visit_points(
+        if self.host_downsampling or not self._scratch_can_take(points):
+            weights = None
+            if lead_weight != 1:
+                weights = np.ones(len(points), np.int64)
+                weights[0] = lead_weight
+            return host_cell_centroids(points, labels, self._inv_ds, num_class, weights=weights)
+        return self._reduce_cells(num_class, lambda mode, sums, label_counts, mark, bad: ds_kernels.visit_points(
             self._scratch().field, points, labels, mode, self._inv_ds, self._scratch().field_key_lo, sums,
-            label_counts, mark))
+            label_counts, mark, int(lead_weight), bad))
 
     def free_samples(self, beam_ends: np.ndarray, origin: np.ndarray, hit_beams: int) -> np.ndarray:
         """Free-space samples of the beams origin → beam_ends, down-sampled when ds_resolution > 0.
 
         The first hit_beams beams end at hits and stop config.free_margin short of them; with
-        config.free_span > 0 only the samples within free_span of a beam's end are kept.
+        config.free_span > 0 only the samples within free_span of a beam's end are kept. The samples
+        are written once and down-sampled as points (see kernels/downsample.py: why not recomputed).
         """
-        fr = np.float32(self.config.free_resolution)
-        beam_args = (fr, np.float32(self.config.free_margin), np.float32(self.config.free_span), np.int32(hit_beams))
-        no_offsets = np.zeros(1, np.int32)
-        no_points = np.zeros((1, self.dim), np.float32)
-        if self.ds > 0 and not self.host_downsampling:
-            centroids, _ = self._reduce_cells(1, lambda mode, sums, label_counts, mark: ds_kernels.visit_free_samples(
-                self._scratch().field, beam_ends, origin, *beam_args, mode, self._inv_ds, self._scratch().field_key_lo, sums,
-                label_counts, no_offsets, no_points, mark, np.zeros(1, np.int32)))
-            return centroids
-        # No down-sampling: count the samples of each beam, then write them all.
-        dummy_slots = self._scratch().field
+        downsampled = self.ds > 0
+        # Down-sampled, the origin that every beam samples is stored once, weighted by its beams.
+        samples, origin_weight = self._write_free_samples(beam_ends, origin, hit_beams, per_beam=not downsampled)
+        if not downsampled:
+            return samples
+        labels = np.zeros(len(samples), np.int32)
+        return self.downsample(samples, labels, 1, lead_weight=origin_weight)[0]
+
+    def _write_free_samples(self, beam_ends, origin, hit_beams, per_beam: bool):
+        """(samples (M, dim) float32, the origin's weight): every beam's free samples; without
+        per_beam the origin comes first, once, and its weight is the number of beams that sample it
+        (when none does it is left out and the weight is 1, that of the first sample)."""
+        cfg = self.config
+        args = (beam_ends, origin, np.float32(cfg.free_resolution), np.float32(cfg.free_margin),
+                np.float32(cfg.free_span), np.int32(hit_beams))
         counts = np.zeros(len(beam_ends), np.int32)
-        no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, 1), np.int32)
-        ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, *beam_args, ds_kernels.COUNT, np.float32(1),
-                                      np.zeros(self.dim, np.int32), no_sums, no_counts, counts, no_points, 0, no_offsets)
-        offsets = np.zeros(len(beam_ends), np.int32)
-        np.cumsum(counts[:-1], out=offsets[1:])
-        out = np.empty((int(counts.sum()), self.dim), np.float32)
-        ds_kernels.visit_free_samples(dummy_slots, beam_ends, origin, *beam_args, ds_kernels.WRITE, np.float32(1),
-                                      np.zeros(self.dim, np.int32), no_sums, no_counts, offsets, out, 0, no_offsets)
-        if self.ds > 0:  # host down-sampling (dense layout)
-            return host_cell_centroids(out, np.zeros(len(out), np.int32), self._inv_ds, 1)[0]
-        return out
+        flags = np.zeros(len(beam_ends), np.int32)
+        offsets = np.zeros(max(len(beam_ends), 1), np.int64)
+        bad = np.zeros(1, np.int32)
+        no_points = np.zeros((1, self.dim), np.float32)
+        ds_kernels.free_samples_of_beams(*args, 0, self.dim, int(per_beam), counts, flags, offsets, no_points, bad)
+        weight = 0 if per_beam else int(flags.sum())
+        lead = 1 if weight else 0  # the origin's row
+        np.cumsum(counts[:-1], dtype=np.int64, out=offsets[1:len(beam_ends)])
+        offsets += lead
+        total = lead + int(counts.sum(dtype=np.int64))
+        check_sample_count(total, self.dim)
+        out = np.empty((max(total, 1), self.dim), np.float32)
+        if lead:
+            out[0] = origin
+        ds_kernels.free_samples_of_beams(*args, 1, self.dim, int(per_beam), counts, flags, offsets, out, bad)
+        if bad[0]:
+            raise InternalKernelError(f"free samples: {int(bad[0])} beam(s) gave another number of samples when "
+                                      f"written than when counted")
+        return out[:total], max(weight, 1)
 
     def _reduce_cells(self, num_labels: int, visit):
         """Mark cells, number them, accumulate sums and label counts, return centroids and labels."""
         grid = self._scratch()
         no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, num_labels), np.int32)
+        bad = np.zeros(3, np.int32)
         mark = grid.next_mark()
-        visit(ds_kernels.MARK, no_sums, no_counts, mark)
+        visit(ds_kernels.MARK, no_sums, no_counts, mark, bad)
         counter = np.zeros(3, np.int32)
         ds_kernels.number_slots(grid.field, grid.blocks, grid.leaf, counter, grid.index_lo, grid.index_hi, mark)
         cells = int(counter[0])
         self._blocks_held, self._blocks_marked = int(counter[1]), max(self._blocks_marked, int(counter[2]))
-        sums = np.zeros((cells, self.dim), np.float64)
-        label_counts = np.zeros((cells, num_labels), np.int32)
-        visit(ds_kernels.ACCUMULATE, sums, label_counts, mark)
+        if cells:
+            sums = np.zeros((cells, self.dim), np.float64)
+            label_counts = np.zeros((cells, num_labels), np.int32)
+            visit(ds_kernels.ACCUMULATE, sums, label_counts, mark, bad)
+        if bad.any():
+            raise InternalKernelError(f"down-sampling: {int(bad[0])} point(s) outside the scratch grid, "
+                                      f"{int(bad[1])} slot(s) not numbered, {int(bad[2])} label(s) outside "
+                                      f"0…{num_labels - 1}")
         centroids = np.empty((cells, self.dim), np.float32)
         labels = np.empty(cells, np.int32)
-        ds_kernels.finish_centroids(sums, label_counts, centroids, labels)
+        if cells:
+            ds_kernels.finish_centroids(sums, label_counts, centroids, labels)
         return centroids, labels
+
+
+    def _scratch_can_take(self, points: np.ndarray) -> bool:
+        """Whether Taichi's pointer memory can take the scratch blocks of these points' cells (else the
+        cells are reduced in numpy, with the same arithmetic: kernels/pointer_memory.py)."""
+        grid = self._scratch()
+        key_lo = self._key_lo.astype(np.int64)
+
+        def blocks_of(leaf):
+            return unique_blocks((np.floor(points * self._inv_ds).astype(np.int64) - key_lo) // leaf)
+
+        try:
+            grid.reserve(blocks_of, budget=grid_budget(),
+                         bound_of=lambda leaf: blocks_in_box(points, self._inv_ds, key_lo, 0.0, leaf, grid.shape))
+        except PointerMemoryError:
+            return False
+        return True
+
+
+class InternalKernelError(RuntimeError):
+    """A kernel found an index it must not use (and used none): a bug in tibki, never the input's fault."""
+
+    def __init__(self, what: str):
+        super().__init__(f"internal error in tibki's kernels, nothing was written through it: {what}; "
+                         f"please report it with the input that caused it")
+
+
+# Free samples one build may store: int32 row indices in the kernels that read them.
+MAX_FREE_SAMPLES = 2 ** 31 - 1
+
+
+def check_sample_count(samples: int, dim: int) -> None:
+    """Raise MemoryError naming the numbers when a scan's free samples cannot be stored."""
+    if samples > MAX_FREE_SAMPLES:
+        raise MemoryError(f"the scan's beams give {samples} free samples ({samples * dim * 4 / 2 ** 30:.1f} GiB), "
+                          f"over the {MAX_FREE_SAMPLES} one build can hold: raise free_resolution, set max_range "
+                          f"or free_span, or split the scan")
