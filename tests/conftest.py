@@ -16,6 +16,8 @@ def pytest_addoption(parser):
     parser.addoption("--arch", default="cpu", help="Taichi backend for the test session: cpu, cuda, vulkan, opengl, "
                                                    "metal (maps take the backend's layout, hashed where pointer "
                                                    "SNodes are missing)")
+    parser.addoption("--taichi-debug", action="store_true",
+                     help="start Taichi with debug=True: every field and ndarray index is bounds-checked")
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -25,7 +27,8 @@ def taichi_runtime(request):
 
     arch = request.config.getoption("--arch")
     if not tibki.taichi_initialized():
-        tibki.init(arch, threads=2 if arch == "cpu" else 0)
+        debug = {"debug": True} if request.config.getoption("--taichi-debug") else {}
+        tibki.init(arch, threads=2 if arch == "cpu" else 0, **debug)
     yield arch
 
 
