@@ -77,7 +77,7 @@ def _write_block_rows(m, counts: ti.template(), address: ti.template(), B, leaf:
     num_class = ti.static(counts.shape[dim])
     for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
         I = _block_voxel(B, v, leaf)
-        if _observed(counts, I):
+        if _observed(counts, I) and m < keys.shape[0]:  # (rows were counted by another kernel: never past them)
             K = address.grid_index(I)
             for a in ti.static(range(dim)):
                 keys[m, a] = K[a] + key_lo[a]
@@ -104,9 +104,10 @@ def list_blocks(counts: ti.template(), blocks: ti.template(), leaf: ti.template(
                     n += 1
         if n > 0:
             row = ti.atomic_add(cursor[0], 1)
-            for a in ti.static(range(dim)):
-                coords[row, a] = B[a]
-            observed[row] = n
+            if row < coords.shape[0]:  # (sized by count_blocks, another kernel: the host checks cursor[0])
+                for a in ti.static(range(dim)):
+                    coords[row, a] = B[a]
+                observed[row] = n
 
 
 @ti.kernel

@@ -91,6 +91,16 @@ def retire(arena) -> None:
 class PointerMemoryError(ValueError):
     """Blocks a pointer grid cannot activate without passing the pool's limit."""
 
+    def __init__(self, message: str, need: int, held: int, limit: int):
+        super().__init__(message)
+        self.need, self.held, self.limit = need, held, limit
+
+    @property
+    def figures(self) -> str:
+        """The numbers in a few words."""
+        return (f"{self.need / 2 ** 30:.2f} GiB more beside the {self.held / 2 ** 30:.2f} GiB held, over "
+                f"{self.limit / 2 ** 30:.2f} GiB")
+
 
 def check_growth(arena, arenas, new_blocks: int, limit: int = POINTER_BYTES_LIMIT) -> None:
     """Raise PointerMemoryError when activating new_blocks leaf blocks of arena could pass `limit`."""
@@ -104,7 +114,7 @@ def check_growth(arena, arenas, new_blocks: int, limit: int = POINTER_BYTES_LIMI
             f"({need / 2 ** 30:.2f} GiB) beside the {held / 2 ** 30:.2f} GiB its pointer trees hold, over "
             f"{limit / 2 ** 30:.2f} GiB: Taichi 1.7.4's pointer memory crashes near 2 GiB in a process "
             f"whatever the machine has. Use the hashed layout (--layout hashed, up to TIBKI_DENSE_BYTES), a "
-            f"smaller --max-range, a coarser --resolution, or tiles (--tile-size)")
+            f"smaller --max-range, a coarser --resolution, or tiles (--tile-size)", need, held, limit)
 
 
 def new_blocks_among(arena, coords: np.ndarray) -> int:

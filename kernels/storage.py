@@ -66,6 +66,9 @@ class PointerGrid(Grid):
             extract.list_blocks(self.field, self.blocks, self.leaf, self.index_lo, self.index_hi, cursor, coords,
                                 observed)
         listed = int(cursor[0])
+        if listed > len(coords):
+            raise RuntimeError(f"internal error in tibki's kernels: {listed} blocks listed, {len(coords)} counted "
+                               f"(nothing was written past them); please report it")
         order = np.lexsort(coords[:listed].T[::-1])
         coords, observed = np.ascontiguousarray(coords[order]), observed[order]
         offsets = np.zeros(listed, np.int64)

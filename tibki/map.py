@@ -379,11 +379,11 @@ class BKIMap:
         except ValueError as exc:
             raise ExtentError(f"{exc}: raise TIBKI_DENSE_BYTES or map less at once") from None
 
-    def _move_to_hashed(self, why: Exception) -> None:
+    def _move_to_hashed(self, why: PointerMemoryError) -> None:
         """Move the counts from the pointer grid into a hashed pool of the same extent (the pool lives in
         memory of its own, bounded by TIBKI_DENSE_BYTES, not by Taichi's pointer memory) and go on there."""
-        warnings.warn(InputWarning(f"the map outgrows Taichi's pointer memory ({why}); it moves to the hashed "
-                                   f"layout and goes on"))
+        warnings.warn(InputWarning(f"the map outgrows Taichi's pointer memory ({why.figures}; Taichi 1.7.4 "
+                                   f"crashes near 2 GiB): it moves to the hashed layout and goes on"))
         keys, counts, _, _ = self._grid.compact(self._field_key_lo)  # local keys
         old = self._grid
         try:
