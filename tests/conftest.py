@@ -95,7 +95,10 @@ def assert_counts_close(keys_a, counts_a, keys_b, counts_b, rtol=1e-4, atol=1e-6
 
 
 def pytest_terminal_summary(terminalreporter):
-    from tibki.kernels.grid import _arenas, trees_built
+    try:
+        from tibki.kernels.grid import _arenas, trees_built
+    except ImportError:  # in the repository's root the source folder tibki/ (without kernels/) shadows the package
+        return
 
     kinds = ", ".join(f"{a.layout} {a.dim}-D×{a.channels} {a.dtype} {a.slot_shape}" for a in _arenas)
     terminalreporter.write_line(f"tibki sparse trees built in this session: {trees_built()}; arenas alive: {kinds}")

@@ -94,7 +94,7 @@ def test_semantic_kitti_point_protocol_by_hand(make_map, tmp_path):
     iou = json.loads((tmp_path / "r.json").read_text())["m"]["iou"]
     # class 2: TP 3, FP 1 (the point labelled 3) → 3/4; class 1: FN 2 → 0; class 3: FN 1 → 0; class 4 absent
     np.testing.assert_allclose(iou[1:4], [0.0, 0.75, 0.0])
-    assert np.isnan(iou[4])
+    assert iou[4] is None  # an absent class: null in the JSON (not NaN)
 
 
 def test_octomap_leaves_expand_to_the_voxels_octomap_answers_for(rng):

@@ -142,7 +142,7 @@ def test_a_class_in_neither_truth_nor_prediction_is_na_and_left_out_of_the_mean(
                                  "-o", str(tmp_path / "r.json")])
     assert result.exit_code == 0, result.output
     out = json.loads((tmp_path / "r.json").read_text())["m"]
-    assert out["iou"][1:3] == [0.5, 0.0] and np.isnan(out["iou"][3])
+    assert out["iou"][1:3] == [0.5, 0.0] and out["iou"][3] is None  # JSON has no NaN: null
     assert out["miou"] == pytest.approx(0.25) and out["accuracy"] == pytest.approx(0.5)
     assert "n/a" in result.output
 

@@ -379,7 +379,8 @@ def test_pcd_with_more_points_than_its_header_is_not_called_truncated(tmp_path):
     write_pcd(tmp_path / "binary.pcd", points, (0, 0, 0, 1, 0, 0, 0))
     data = (tmp_path / "binary.pcd").read_bytes()
     (tmp_path / "padded.pcd").write_bytes(data + bytes(4096))  # PCL pads its binary files with zeros
-    np.testing.assert_array_equal(PcdFolder.read(tmp_path / "padded.pcd").points, points)
+    with pytest.warns(InputWarning, match="padded.pcd': 4096 bytes after the 10 points"):
+        np.testing.assert_array_equal(PcdFolder.read(tmp_path / "padded.pcd").points, points)
     (tmp_path / "longer.pcd").write_bytes(data + points[:2].tobytes())
     with pytest.raises(ScanError, match="longer.pcd' holds more data than its header declares: 144 bytes") as error:
         PcdFolder.read(tmp_path / "longer.pcd")

@@ -72,10 +72,17 @@ def command(*args, **kwargs):
     return register
 
 
+def _check_threads(threads: int) -> None:
+    """--threads counts CPU threads, 0 meaning all: refuse a negative number."""
+    if threads < 0:
+        raise TibkiError(f"--threads must be ≥ 0 (0: all CPU threads), got {threads}")
+
+
 def _start_taichi(arch: str, threads: int) -> str:
     """Taichi on `arch` (runtime.start_backend); its note, if any, as a warning line."""
     from tibki.runtime import start_backend
 
+    _check_threads(threads)
     running, note = start_backend(arch, threads)
     if note:
         _warn(note)
@@ -106,6 +113,8 @@ def fuse(
     export: str = typer.Option("", help="comma-separated exports: csv, ply, bt, ot, png"),
     checkpoint_every: int = typer.Option(0, help="save a checkpoint every N scans (0: never)"),
     resume: bool = typer.Option(False, help="continue from the checkpoint in OUTDIR"),
+    force: bool = typer.Option(False, help="with --resume: overwrite a finished map in OUTDIR that another "
+                                           "dataset, scan selection, run option or configuration made"),
     on_error: OnError = typer.Option(OnError.raise_, help="raise, or skip a scan that cannot be read"),
     progress: bool = typer.Option(True, help="show a progress bar"),
     workers: int = typer.Option(0, help="fuse on a local Dask cluster of N worker processes (needs tibki\\[dask])",
@@ -121,10 +130,14 @@ def fuse(
 ) -> None:
     """Fuse every scan of DATASET into one map: OUTDIR gets map.npz, config.yaml and summary.json
     (written last: a run that did not finish leaves none). Every map parameter has its option
-    (Parameters); the map is centred on the scans unless --map-center / --extent say otherwise."""
-    from tibki.fusion import FusionRun, RunHooks, plan_run
+    (Parameters); the map is centred on the scans unless --map-center / --extent say otherwise.
+    OUTDIR is locked while the run lasts: a second run into it is refused."""
+    from tibki.fusion import FusionRun, RunHooks, claimed_outdir, plan_run
 
     _show_warnings_as_lines()
+    _check_threads(threads)
+    if checkpoint_every < 0:
+        raise TibkiError(f"--checkpoint-every must be ≥ 0 (0: never), got {checkpoint_every}")
     dask = bool(workers or scheduler or tile_size)
     if dask and (resume or checkpoint_every):
         raise TibkiError("--checkpoint-every / --resume are for single-process runs; a Dask run recomputes lost "
@@ -139,13 +152,15 @@ def fuse(
     from tibki.fileio import with_progress_line
 
     hooks = RunHooks(echo=typer.echo, warn=_warn, progress=_progress_bar if progress else None,
-                     with_progress=with_progress_line)
+                     with_progress=with_progress_line, note=lambda line: typer.echo(line, err=True))
     if dask:
         from tibki.distributed.fusion_run import DaskFusionRun
 
-        DaskFusionRun(plan, workers, scheduler, chunk_size, tile_size, threads, hooks).run()
+        run = DaskFusionRun(plan, workers, scheduler, chunk_size, tile_size, threads, hooks)
     else:
-        FusionRun(plan, arch, threads, checkpoint_every, resume, hooks).run()
+        run = FusionRun(plan, arch, threads, checkpoint_every, resume, hooks)
+    with claimed_outdir(plan, resume, force):  # locked for the run; --resume keeps another run's finished map
+        run.run()
 
 
 @contextlib.contextmanager
@@ -174,7 +189,7 @@ def info(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tiled
     import numpy as np
 
     from tibki.distributed.tiled import TiledMap, is_tiled
-    from tibki.mapfile import read_map_file
+    from tibki.mapfile import read_map_file, refuse_bad_counts
 
     if is_tiled(map_file):
         tiled = TiledMap(map_file)
@@ -187,6 +202,7 @@ def info(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tiled
     arrays = read_map_file(map_file)
     cfg = arrays["config"]
     counts = arrays["counts"]
+    refuse_bad_counts(map_file, counts)
     typer.echo(f"{map_file}: {cfg.dim}-D, {cfg.num_class} classes, {cfg.kernel} kernel, "
                f"resolution {cfg.resolution} m, {len(counts)} observed voxels, "
                f"{int(arrays.get('scans_inserted', 0))} scans")
@@ -302,8 +318,9 @@ def demo(outdir: Path = typer.Option(Path("results/demo"), "-o", "--outdir"),
 @command("eval")
 def eval_command(maps: list[Path] = typer.Argument(..., help="tibki map .npz files, scored on the union of their voxels"),
                  truth: str = typer.Option(..., help="world.json, sim:NAME[:SEED], an OctoMap .bt, labelled "
-                                                     "points (.npy / .txt / .pcd: x y z class) or a SemanticKITTI "
-                                                     "sequence folder (velodyne/, labels/, poses.txt, calib.txt)"),
+                                                     "points (.npy / .txt / .pcd: x y z class, or a folder of "
+                                                     "labelled .pcd files) or a SemanticKITTI sequence folder "
+                                                     "(velodyne/, labels/, poses.txt, calib.txt)"),
                  label_map: Optional[Path] = typer.Option(None, "--label-map",
                                                           help="SemanticKITTI label-map YAML (labels, learning_map): "
                                                                "class names; a sequence's labels go through it"),
@@ -314,6 +331,7 @@ def eval_command(maps: list[Path] = typer.Argument(..., help="tibki map .npz fil
     from tibki.evaluation.files import evaluate_files
     from tibki.evaluation.report import format_results
 
+    _show_warnings_as_lines()
     _start_taichi(arch, threads)
     try:
         results = evaluate_files(maps, truth, label_map)

@@ -17,6 +17,7 @@ Later files win. A file of an original code keeps its meaning:
 Any other unknown name is still an error that lists the known ones.
 """
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from .config import ORIGINAL, MapConfig, read_yaml_mapping
 from .errors import ConfigError
@@ -114,5 +115,13 @@ def layer_configs(paths, base: MapConfig = None) -> LayeredConfig:
         config = MapConfig.from_dict({**values, **fields})
     except ConfigError as exc:
         files = ", ".join(f"'{p}'" for p in paths)
+        thresholds = [key for key in SEMANTIC_THRESHOLDS if key in fields and f"'{key}'" in str(exc)]
+        if "prior" in merged and "num_class" not in merged and thresholds:
+            # semantic BKI's method file alone: its thresholds (even `free_thresh: free_thresh`) now apply
+            source = origin[thresholds[0]]
+            raise ConfigError(f"config file '{source}' sets no num_class, so this is a K = 2 map, whose state "
+                              f"rule needs free_thresh ≤ occupied_thresh, both numbers in (0, 1), and var_thresh "
+                              f"> 0: {exc}; pass the dataset's file too (--config {Path(source).name} --config "
+                              f"DATASET.yaml, which sets num_class) or set num_class in a --config file") from None
         raise ConfigError(f"config file(s) {files}: {exc}") from None
     return LayeredConfig(config, not_used, notes)

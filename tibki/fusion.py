@@ -7,6 +7,8 @@ with the same outputs: map.npz (or a tiled map), config.yaml, the exports and su
 last. The command line only parses its options into a plan and runs it; what a run says goes
 through `RunHooks`.
 """
+import contextlib
+import hashlib
 import time
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -30,6 +32,7 @@ class RunHooks:
     warn: Callable = print
     progress: Optional[Callable] = None
     with_progress: Callable = staticmethod(lambda label, operation: operation(None))
+    note: Optional[Callable] = None  # note(line) for what the run noticed about its input (default: echo)
 
 
 @dataclass
@@ -47,6 +50,7 @@ class RunPlan:
     on_error: str = "raise"
     notes: list = field(default_factory=list)  # config and placement notes, printed before the run
     started: float = field(default_factory=time.perf_counter)
+    num_class_given: bool = True  # whether num_class was chosen (option, config file, preset) or is the default
 
 
 def select_scans(count: int, scans: Optional[str], stride: int, dataset) -> list:
@@ -60,6 +64,10 @@ def select_scans(count: int, scans: Optional[str], stride: int, dataset) -> list
             stop = int(last) if last else count
         except ValueError:
             raise TibkiError(f"--scans must be START:STOP (e.g. 0:100), got {scans!r}") from None
+        for name, value in (("START", start), ("STOP", stop)):
+            if value < 0:
+                raise TibkiError(f"--scans {scans}: {name} {value} is negative; scans count from 0 (first) to "
+                                 f"{count - 1} (last) and negative indices are not taken")
     if stride < 1:
         raise TibkiError(f"--stride must be ≥ 1, got {stride}")
     indices = list(range(max(start, 0), min(stop, count), stride))
@@ -107,7 +115,86 @@ def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files
     if placement:
         notes.append(placement)
     outdir = Path(outdir) if outdir else Path("results") / f"{dataset.stem}-{datetime.now():%Y%m%d-%H%M%S}"
-    return RunPlan(dataset, fmt, reader, reader_options, config, indices, outdir, list(exports), on_error, notes)
+    num_class_given = "num_class" in changes or (base is not None and base.num_class != MapConfig().num_class)
+    return RunPlan(dataset, fmt, reader, reader_options, config, indices, outdir, list(exports), on_error, notes,
+                   num_class_given=num_class_given)
+
+
+def file_digest(path) -> str:
+    """NAME sha256:… of a file's content (a label map, a poses file), for a run's record."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return f"{Path(path).name} sha256:{digest.hexdigest()[:16]}"
+
+
+def map_options(plan: RunPlan) -> dict:
+    """The run options outside MapConfig that change the map, as checkpoints and summaries record them
+    (a resumed run must have the same): --no-return as the reader's policy, the SemanticKITTI label
+    folder, and the content of the --label-map and --poses files."""
+    options = {}
+    policy = getattr(plan.reader, "policy", None)  # CARMEN logs: given, or the default
+    if policy is not None:
+        options["no_return"] = str(policy)
+    labels = getattr(plan.reader, "labels", None)  # SemanticKITTI: given, or labels/ / predictions/
+    if isinstance(labels, str):
+        options["labels"] = labels
+    for name in ("label_map", "poses"):
+        path = plan.reader_options.get(name)
+        if path is not None:
+            options[name] = file_digest(path)
+    return options
+
+
+def run_source(plan: RunPlan) -> pipeline.RunSource:
+    """What the plan reads, as checkpoints and summary.json record it."""
+    return pipeline.RunSource(plan.dataset, plan.fmt, plan.reader, plan.indices, map_options(plan))
+
+
+@contextlib.contextmanager
+def claimed_outdir(plan: RunPlan, resume: bool = False, force: bool = False):
+    """OUTDIR made (or found writable) and locked for this run (pipeline.OutdirLock: a second run into it
+    is refused at once). A run that resumes (and finds no checkpoint, as after a finished run) refuses
+    (TibkiError naming the folder and what differs), unless `force`, a finished map there (summary.json
+    present) that another dataset, selection, run option or configuration made, which it would
+    overwrite; a run that does not resume replaces what OUTDIR holds, as asked."""
+    pipeline.make_outdir(plan.outdir)
+    with pipeline.OutdirLock(plan.outdir):
+        if resume and not force:
+            differs = pipeline.finished_map_mismatch(plan.outdir, plan.config, run_source(plan))
+            if differs is not None:
+                raise TibkiError(f"{plan.outdir} holds a finished map {differs}; pass --force to overwrite it, "
+                                 f"or choose another -o")
+        yield plan.outdir
+
+
+def check_count(name: str, value: int, meaning: str = "") -> None:
+    """Refuse a negative count option (--threads -3), naming it."""
+    if value < 0:
+        raise TibkiError(f"{name} must be ≥ 0{meaning}, got {value}")
+
+
+class LabelsSeen:
+    """The classes the scans' labels name, collected as scans are read (for the note that an occupancy
+    map leaves them out)."""
+
+    def __init__(self):
+        self.values = set()
+
+    def __call__(self, scan) -> None:
+        import numpy as np
+
+        labels = getattr(scan, "labels", None)
+        if labels is not None and np.size(labels):
+            self.values.update(np.unique(np.asarray(labels)).tolist())
+
+    def note(self) -> Optional[str]:
+        if not self.values:
+            return None
+        lo, hi = min(self.values), max(self.values)
+        return (f"note: the scans carry labels {lo}…{hi} ({len(self.values)} classes); without --num-class they "
+                f"are fused as occupancy")
 
 
 FLOW_INPUTS = ("PCD files with fields vx vy vz, or a SemanticKITTI label folder with D-BKI's flow files "
@@ -133,6 +220,8 @@ class FusionRun:
 
     def __init__(self, plan: RunPlan, arch: str = "cpu", threads: int = 0, checkpoint_every: int = 0,
                  resume: bool = False, hooks: RunHooks = None):
+        check_count("--threads", threads, " (0: all)")
+        check_count("--checkpoint-every", checkpoint_every, " (0: never)")
         self.plan, self.arch, self.threads = plan, arch, threads
         self.checkpoint_every, self.resume = checkpoint_every, resume
         self.hooks = hooks or RunHooks()
@@ -149,7 +238,7 @@ class FusionRun:
             hooks.warn(note)
         # No throwaway warm-up map: the first scan compiles (or, from Taichi's offline cache, loads) the
         # kernels it uses, and its time counts in seconds_fuse.
-        source = pipeline.RunSource(plan.dataset, plan.fmt, plan.reader, plan.indices)
+        source = run_source(plan)
         resumed = pipeline.resume_checkpoint(plan.outdir, plan.config, source) if self.resume else None
         if self.resume and resumed is None:
             hooks.echo(f"no checkpoint in {plan.outdir}: starting from the first scan")
@@ -159,8 +248,13 @@ class FusionRun:
             if self.checkpoint_every and (done + position) % self.checkpoint_every == 0:
                 pipeline.save_checkpoint(plan.outdir, bki_map, done + position, report, source)
 
+        # an occupancy map takes every labelled hit as occupied: say so when nobody chose that
+        labels_seen = LabelsSeen() if plan.config.num_class == 2 and not plan.num_class_given else None
         try:
-            self._fuse(bki_map, plan.indices[done:], report, checkpoint, done)
+            self._fuse(bki_map, plan.indices[done:], report, checkpoint, done, labels_seen)
+            note = labels_seen.note() if labels_seen is not None else None
+            if note:
+                (hooks.note or hooks.echo)(note)
             finish(plan, report, hooks)
             save_map(bki_map, plan.outdir / "map.npz", hooks)
             summary = pipeline.write_run_outputs(plan.outdir, bki_map, plan.config, report, plan.exports,
@@ -173,14 +267,16 @@ class FusionRun:
                    f"{summary['voxels_by_state']} in {report.seconds_fuse:.2f} s of fusion; wrote {plan.outdir}/")
         return summary
 
-    def _fuse(self, bki_map, indices, report, checkpoint, done) -> None:
+    def _fuse(self, bki_map, indices, report, checkpoint, done, observe=None) -> None:
         plan, hooks = self.plan, self.hooks
         if hooks.progress is None:
-            pipeline.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error, None, checkpoint, warn=hooks.warn)
+            pipeline.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error, None, checkpoint, warn=hooks.warn,
+                                observe=observe)
             return
         with hooks.progress(len(plan.indices), done) as advance:
             pipeline.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error,
-                                lambda index, stats: advance(index, stats, report), checkpoint, warn=hooks.warn)
+                                lambda index, stats: advance(index, stats, report), checkpoint, warn=hooks.warn,
+                                observe=observe)
 
 
 def finish(plan: RunPlan, report, hooks: RunHooks, what: str = "no map written") -> None:
@@ -199,5 +295,9 @@ def save_map(bki_map, path: Path, hooks: RunHooks) -> None:
 
 
 def run_fields(plan: RunPlan) -> dict:
-    """The fields that lead a run's summary.json: dataset, format, scans, what the reader decided."""
-    return dict(dataset=str(plan.dataset), format=plan.fmt, scans=len(plan.indices), **plan.reader.summary())
+    """The fields that lead a run's summary.json: dataset, format, scans, what the reader decided, and the
+    run's source record (as a checkpoint's, without the files' fingerprint: what a later run into the
+    same folder compares itself with, claimed_outdir)."""
+    source = run_source(plan).record(len(plan.indices), files=False)
+    return dict(dataset=str(plan.dataset), format=plan.fmt, scans=len(plan.indices), **plan.reader.summary(),
+                source=source)

@@ -146,6 +146,21 @@ def read_map_file(path, progress=None, check_duplicates: bool = True) -> dict:
     return arrays
 
 
+def refuse_bad_counts(path, counts) -> None:
+    """MapFileError naming the file and its field `counts` unless every count is finite and non-negative:
+    the check BKIMap.add_counts and loading (hence export and query) make, for readers of the arrays alone
+    (tibki info)."""
+    counts = np.asarray(counts)
+    if counts.size == 0:
+        return
+    # as add_counts: a NaN makes the minimum NaN, and an inf the float64 sum
+    if counts.min() >= 0 and np.isfinite(counts.sum(dtype=np.float64)):
+        return
+    bad = int(np.count_nonzero(~(np.isfinite(counts) & (counts >= 0))))
+    raise MapFileError(f"map file '{path}': field 'counts' holds {bad} value(s) that are negative or not finite; "
+                       f"counts must be finite and non-negative")
+
+
 def _block_major(keys, leaf: int, offset) -> bool:
     """Whether rows are strictly increasing in block-major order: blocks (keys − offset) // leaf
     lexicographically, then the voxel within its block row-major (no key twice).

@@ -82,6 +82,8 @@ def unusable_scan(stats) -> Optional[str]:
     """Why a fused scan put nothing into the map (its points' fate by reason), or None when it did."""
     if stats.training_points > 0:
         return None
+    if stats.points_in == 0:
+        return "no usable point: the scan holds no point"
     dropped = {name[len("dropped_"):]: value for name, value in vars(stats).items() if name.startswith("dropped_")}
     return f"no usable point: {stats.points_in} in, {_dropped_text(dropped)}"
 
@@ -112,23 +114,56 @@ def warm_up(config: MapConfig) -> None:
         m.destroy()
 
 
+def holds_no_point(scan) -> bool:
+    """Whether a scan has neither a point (an empty file, or one whose every return lay at the sensor
+    origin) nor a beam without a return: the map refuses such input, so fuse_scans stands in for it."""
+    points, free = getattr(scan, "points", None), getattr(scan, "free_beams", None)
+    return points is not None and np.size(points) == 0 and (free is None or np.size(free) == 0)
+
+
+def _one_nan_point(scan):
+    """The scan with one non-finite point in place of none (and a label and flow for it): the map takes it
+    as it takes an all-NaN scan (the point is dropped, the scan counts as inserted: a map that forgets
+    or propagates per scan moves on), where an empty point array would be refused."""
+    import dataclasses
+
+    dim = np.asarray(scan.pose).shape[0] - 1
+    nan = np.full((1, dim), np.nan, np.float32)
+    return dataclasses.replace(scan, points=nan, labels=np.ones(1, np.int32), flow=nan.copy(), free_beams=None)
+
+
+def use_scan(use: Callable, scan):
+    """use(scan)'s ScanStats; a scan that holds no point counts as fused with 0 points in (the map gets
+    it as an all-NaN scan), where the map would refuse it and end the run."""
+    if not holds_no_point(scan):
+        return use(scan)
+    stats = use(_one_nan_point(scan))
+    stats.points_in -= 1
+    stats.dropped_nonfinite -= 1
+    return stats
+
+
 def fuse_scans(bki_map: BKIMap, reader, indices, report: FuseReport, on_error: str = "raise",
                progress: Optional[Callable] = None, checkpoint: Optional[Callable] = None,
-               use: Optional[Callable] = None, warn: Optional[Callable] = None) -> FuseReport:
+               use: Optional[Callable] = None, warn: Optional[Callable] = None,
+               observe: Optional[Callable] = None) -> FuseReport:
     """Fuse reader[i] for i in indices into bki_map, counting into report.
 
     on_error "skip" records a scan that cannot be read or inserted and goes on; "raise"
     re-raises. progress(i, stats) is called after each scan; checkpoint(position) after each
     scan too, where position is how many of `indices` are done. use(scan) → ScanStats replaces
     the insertion (e.g. to collect training sets instead). warn(message) hears of each scan that
-    put no point into the map (all non-finite, outside the extent or beyond max_range).
+    put no point into the map (all non-finite, outside the extent or beyond max_range, or none at all:
+    an empty scan is fused as an all-NaN one). observe(scan) sees each scan read, before it is fused.
     """
     use = use or (lambda scan: scan.insert_into(bki_map, out_of_extent="drop"))
     for position, index in enumerate(indices):
         try:
             scan = reader[index]
+            if observe is not None:
+                observe(scan)
             start = time.perf_counter()
-            stats = use(scan)
+            stats = use_scan(use, scan)
             report.seconds_fuse += time.perf_counter() - start
         except (TibkiError, OSError, ValueError) as exc:
             if on_error != "skip":
@@ -181,6 +216,14 @@ def prepare_outdir(outdir: Path) -> list:
     """Before any fusion: make sure outdir is a folder this process can write (creating it), and
     clear what a killed earlier run left there — temporary files (returned) and its summary.json,
     which would otherwise describe a map that the new run replaces."""
+    make_outdir(outdir)
+    stale = remove_stale_temps(outdir)
+    (Path(outdir) / SUMMARY).unlink(missing_ok=True)
+    return stale
+
+
+def make_outdir(outdir: Path) -> None:
+    """outdir as a folder this process can write (created where missing); TibkiError naming it otherwise."""
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise TibkiError(f"output folder '{outdir}' is a file, not a folder")
@@ -193,9 +236,57 @@ def prepare_outdir(outdir: Path) -> list:
             pass
     except OSError as exc:
         raise TibkiError(f"output folder '{outdir}' is not writable: {exc.strerror}") from None
-    stale = remove_stale_temps(outdir)
-    (outdir / SUMMARY).unlink(missing_ok=True)
-    return stale
+
+
+LOCK_FILE = ".tibki.lock"
+
+
+class OutdirLock:
+    """An exclusive lock on an output folder for one run: flock on OUTDIR/.tibki.lock, which holds the
+    pid of the run that has it; a second run is refused at once (TibkiError naming that pid). The
+    kernel releases the lock of a killed run; release() removes the file (under the lock, so that a run
+    waiting on the old file notices it was removed and takes a new one)."""
+
+    def __init__(self, outdir: Path):
+        import fcntl
+
+        self.path = Path(outdir) / LOCK_FILE
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise TibkiError(f"{outdir} is in use by another tibki run (pid {holder})") from None
+            except BaseException:
+                os.close(fd)
+                raise
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:  # the run before removed it between our open and flock
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)
+        finally:
+            os.close(self.fd)
+            self.fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
 
 
 def describe_selection(indices) -> str:
@@ -240,26 +331,72 @@ class RunSource:
     fmt: str
     reader: object
     indices: list
+    options: dict = field(default_factory=dict)  # run options outside MapConfig that change the map
 
-    def record(self, done: int) -> dict:
+    def record(self, done: int, files: bool = True) -> dict:
         """The checkpoint's record after the first `done` selected scans: resolved dataset path, format,
-        selection, and scan_fingerprint of those scans (the scans still to come may be fixed meanwhile)."""
-        return {"dataset": str(Path(self.dataset).resolve()), "format": self.fmt,
-                "scans": describe_selection(self.indices),
-                "fingerprint": scan_fingerprint(Path(self.dataset), self.reader, self.indices[:done])}
+        selection, the map-changing run options (fusion.map_options: --no-return, …) and (unless not
+        `files`) scan_fingerprint of those scans (the scans still to come may be fixed meanwhile)."""
+        record = {"dataset": str(Path(self.dataset).resolve()), "format": self.fmt,
+                  "scans": describe_selection(self.indices), "options": dict(self.options)}
+        if files:
+            record["fingerprint"] = scan_fingerprint(Path(self.dataset), self.reader, self.indices[:done])
+        return record
 
-    def mismatch(self, recorded: Optional[dict], done: int) -> Optional[str]:
-        """How a checkpoint's record differs from this run (a phrase), or None when it fits."""
+    def mismatch(self, recorded: Optional[dict], done: int, files: bool = True,
+                 what: str = "checkpoint") -> Optional[str]:
+        """How a checkpoint's record (`what`: or a finished run's) differs from this run (a phrase), or None
+        when it fits; files False leaves the fingerprint of the scans' files out of the comparison."""
         if recorded is None:
-            return "an unrecorded dataset (an older tibki's checkpoint)"
-        current = self.record(done)
+            return f"an unrecorded dataset (an older tibki's {what})"
+        current = self.record(done, files)
         labels = {"dataset": "another dataset", "format": "another format", "scans": "another scan selection"}
         for name, label in labels.items():
             if recorded.get(name) != current[name]:
-                return f"{label}: {recorded.get(name)} (checkpoint) vs {current[name]} (this run)"
-        if recorded.get("fingerprint") != current["fingerprint"]:
+                return f"{label}: {recorded.get(name)} ({what}) vs {current[name]} (this run)"
+        options = recorded.get("options")
+        if options is None and current["options"]:  # an older tibki recorded no options
+            given = ", ".join(f"{option_flag(k)} {v}" for k, v in current["options"].items())
+            return f"run options it does not record (an older tibki's {what}), where this run has {given}"
+        for name in sorted(set(options or {}) | set(current["options"])):
+            before, now = (options or {}).get(name), current["options"].get(name)
+            if before != now:
+                return f"another {option_flag(name)}: {before} ({what}) vs {now} (this run)"
+        if files and recorded.get("fingerprint") != current["fingerprint"]:
             return f"other files: the names or sizes of the {done} scans it holds changed since"
         return None
+
+
+def option_flag(name: str) -> str:
+    """--no-return of no_return: how the command line names a run option."""
+    return "--" + name.replace("_", "-")
+
+
+def finished_map_mismatch(outdir: Path, config: MapConfig, source: RunSource) -> Optional[str]:
+    """How the finished map in outdir (summary.json present) was made otherwise than this run would make
+    it: from another dataset, format, scan selection or run options (the summary's `source`), or with
+    another configuration (its config.yaml); None when there is no finished map or it is this run's (or
+    its summary records neither, as a run of an older tibki)."""
+    outdir = Path(outdir)
+    if not (outdir / SUMMARY).is_file():
+        return None
+    try:
+        summary = json.loads((outdir / SUMMARY).read_text())
+    except (OSError, ValueError):
+        summary = None
+    recorded = summary.get("source") if isinstance(summary, dict) else None
+    if isinstance(recorded, dict):
+        differs = source.mismatch(recorded, len(source.indices), files=False, what="finished map")
+        if differs is not None:
+            return f"made from {differs}"
+    if not (outdir / "config.yaml").is_file():
+        return None
+    try:
+        finished = MapConfig.from_yaml(outdir / "config.yaml")
+    except (OSError, TibkiError) as exc:
+        return f"whose config.yaml cannot be read ({exc})"
+    differs = config_mismatch(finished, config)
+    return None if differs is None else f"made with {differs}"
 
 
 def config_mismatch(recorded: MapConfig, current: MapConfig) -> Optional[str]:

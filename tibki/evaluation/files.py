@@ -1,4 +1,6 @@
-"""`tibki eval`: score saved maps against a world, an OctoMap file, labelled points or a SemanticKITTI sequence."""
+"""`tibki eval`: score saved maps against a world, an OctoMap file, labelled points (one file, or a folder
+of labelled PCD files) or a SemanticKITTI sequence."""
+import math
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +25,27 @@ def load_truth_world(spec: str):
 
 def evaluate_files(map_paths, truth: str, label_map=None) -> dict:
     """Metrics of the maps at map_paths against `truth` (see load_truth_world; .bt; labelled points;
-    a SemanticKITTI sequence folder). label_map: the SemanticKITTI label-map YAML, which a sequence
-    needs and which names the classes of the point protocol."""
+    a folder of labelled PCD files, world frame; a SemanticKITTI sequence folder). label_map: the
+    SemanticKITTI label-map YAML, which a sequence needs and which names the classes of the point
+    protocol. Undefined values (an IoU of a class in neither truth nor prediction, …) are None, not
+    NaN, so that the results are valid JSON."""
+    return json_ready(_evaluate_files(map_paths, truth, label_map))
+
+
+def json_ready(values):
+    """values with every NaN float (numpy's too) as None, so that json.dumps(..., allow_nan=False) takes it."""
+    if isinstance(values, dict):
+        return {key: json_ready(value) for key, value in values.items()}
+    if isinstance(values, (list, tuple)):
+        return [json_ready(value) for value in values]
+    if isinstance(values, float) and math.isnan(values):  # np.float64 is a float
+        return None
+    if isinstance(values, np.floating):
+        return None if np.isnan(values) else float(values)
+    return values
+
+
+def _evaluate_files(map_paths, truth: str, label_map=None) -> dict:
     from ..map import BKIMap
 
     names = [Path(p).stem for p in map_paths]
@@ -40,6 +61,10 @@ def evaluate_files(map_paths, truth: str, label_map=None) -> dict:
         if suffix in (".bt", ".ot"):
             return _voxel_results(names, maps, lambda keys, res: octomap_truth(truth, keys, res))
         if Path(truth).is_dir():
+            pcd_files = pcd_truth_files(truth)
+            if pcd_files:
+                return point_protocol(dict(zip(names, maps)), (point_truth(p) + (str(p),) for p in pcd_files),
+                                      label_map)
             from .semantickitti import SequenceTruth
 
             sequence = SequenceTruth(truth, label_map)
@@ -49,6 +74,21 @@ def evaluate_files(map_paths, truth: str, label_map=None) -> dict:
     finally:
         for bki_map in maps:
             bki_map.destroy()
+
+
+def pcd_truth_files(folder) -> list:
+    """The *.pcd files of a truth folder in natural order, [] for a SemanticKITTI sequence (velodyne/);
+    a folder that is neither raises TibkiError saying what each needs."""
+    from ..readers.pcd import natural_key
+
+    folder = Path(folder)
+    if (folder / "velodyne").is_dir():
+        return []
+    files = sorted(folder.glob("*.pcd"), key=natural_key)
+    if not files:
+        raise TibkiError(f"truth folder '{folder}' is neither a SemanticKITTI sequence (velodyne/*.bin, labels/, "
+                         f"poses.txt, calib.txt) nor a folder of labelled PCD files (*.pcd with a 'label' field)")
+    return files
 
 
 def _voxel_results(names, maps, truth_at) -> dict:

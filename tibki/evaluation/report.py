@@ -8,13 +8,15 @@ COLUMNS = (("auc", "AUC", "{:.3f}"), ("auc_common", "AUC∩", "{:.3f}"), ("occup
 
 def metrics_table(results: dict, points: int = 0) -> str:
     """The comparison as a fixed-width text table (one row per map)."""
-    rows = [f"{'map':<18}" + "".join(f"{title:>10}" for _, title, _ in COLUMNS) + (f"{'M pts/s':>9}" if points else "")]
-    for name, metrics in results.items():
-        if name == "voxels":
-            continue
-        cells = [fmt.format(metrics[key]) if key in metrics else "–" for key, _, fmt in COLUMNS]
+    names = [name for name in results if name != "voxels"]
+    first = max([18] + [len(name) + 2 for name in names])  # long map names are not cut
+    rows = [f"{'map':<{first}}" + "".join(f"{title:>10}" for _, title, _ in COLUMNS)
+            + (f"{'M pts/s':>9}" if points else "")]
+    for name in names:
+        metrics = results[name]
+        cells = [_cell(metrics.get(key), fmt, "–") for key, _, fmt in COLUMNS]
         rate = f"{points / max(metrics['seconds_fuse'], 1e-9) / 1e6:>9.2f}" if points else ""
-        rows.append(f"{name:<18}" + "".join(f"{c:>10}" for c in cells) + rate)
+        rows.append(f"{name:<{first}}" + "".join(f"{c:>10}" for c in cells) + rate)
     voxels = results["voxels"]
     rows.append(f"scored on {voxels['scored']:,} voxels ({voxels['occupied']:,} occupied, {voxels['free']:,} free "
                 f"by truth) of the {voxels['union']:,} that any map observed; voxels a map lacks score p = 0.5; "
@@ -27,21 +29,23 @@ def points_table(results: dict) -> str:
     in neither truth nor prediction), then mIoU and accuracy."""
     maps = [name for name, metrics in results.items() if isinstance(metrics, dict)]
     width = max([len(n) + 3 for n in results["classes"]] + [len("mIoU (classes present)")]) + 2
+    columns = {m: max(16, len(m) + 2) for m in maps}  # a map's full name heads its column
     rows = [f"SemanticKITTI protocol on {results['points']:,} labelled points of {results['scans']:,} scan"
             f"{'s' if results['scans'] != 1 else ''} (truth class 0 ignored; a voxel not occupied predicts 0)",
-            f"{'class':<{width}}{'points':>12}" + "".join(f"{name[:14]:>16}" for name in maps)]
+            f"{'class':<{width}}{'points':>12}" + "".join(f"{m:>{columns[m]}}" for m in maps)]
     for c, name in enumerate(results["classes"]):
         if c == 0:
             continue
-        cells = "".join(f"{_iou_cell(results[m]['iou'][c]):>16}" for m in maps)
+        cells = "".join(f"{_cell(results[m]['iou'][c]):>{columns[m]}}" for m in maps)
         rows.append(f"{f'{c:>2} {name}':<{width}}{results['truth_points'][c]:>12,}" + cells)
-    rows.append(f"{'mIoU (classes present)':<{width}}{'':>12}" + "".join(f"{results[m]['miou']:>16.3f}" for m in maps))
-    rows.append(f"{'accuracy':<{width}}{'':>12}" + "".join(f"{results[m]['accuracy']:>16.3f}" for m in maps))
+    for key, title in (("miou", "mIoU (classes present)"), ("accuracy", "accuracy")):
+        rows.append(f"{title:<{width}}{'':>12}" + "".join(f"{_cell(results[m][key]):>{columns[m]}}" for m in maps))
     return "\n".join(rows)
 
 
-def _iou_cell(value: float) -> str:
-    return "n/a" if value != value else f"{value:.3f}"
+def _cell(value, fmt: str = "{:.3f}", undefined: str = "n/a") -> str:
+    """value in fmt; `undefined` for None (evaluate_files' NaN) or NaN."""
+    return undefined if value is None or value != value else fmt.format(value)
 
 
 def format_results(results: dict) -> str:

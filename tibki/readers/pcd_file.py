@@ -35,6 +35,8 @@ class PcdHeader:
     encoding: str
     data_start: int  # byte offset of the data
     data_line: int  # line number of the first data line (ascii)
+    has_viewpoint: bool = True  # False: the file has no VIEWPOINT line (the identity is assumed)
+    trailing_bytes: int = 0  # zero bytes or line breaks after a binary file's points (PCL's padding), left out
 
     def dtype(self) -> np.dtype:
         """Structured dtype of one point; repeated field names (PCL's `_` padding) get a suffix."""
@@ -110,7 +112,8 @@ def parse_header(raw: bytes, path) -> PcdHeader:
     encoding = (entries["DATA"] or [""])[0].lower()
     if encoding not in ENCODINGS:
         raise ScanError(f"PCD file '{path}': DATA {encoding!r} is none of {', '.join(ENCODINGS)}")
-    return PcdHeader(fields, sizes, types, counts, points, viewpoint, encoding, offset, line_number + 1)
+    return PcdHeader(fields, sizes, types, counts, points, viewpoint, encoding, offset, line_number + 1,
+                     has_viewpoint="VIEWPOINT" in entries)
 
 
 def _point_count_error(path, found: int, declared: int) -> ScanError:
@@ -143,7 +146,7 @@ def _ascii_data(raw: bytes, header: PcdHeader, path) -> np.ndarray:
     if extra:
         warnings.warn(f"PCD file '{path}': {extra} of {len(rows)} data lines have more values than the "
                       f"{width} its header declares; read by the declared fields "
-                      f"({' '.join(header.fields)})", InputWarning, stacklevel=4)
+                      f"({' '.join(header.fields)})", InputWarning, stacklevel=5)  # PcdFolder.read / [] caller
     try:
         values = np.array(rows, dtype=np.float64).reshape(len(rows), width)
     except ValueError:
@@ -156,6 +159,7 @@ def _ascii_data(raw: bytes, header: PcdHeader, path) -> np.ndarray:
                     raise ScanError(f"PCD file '{path}' line {number}: a value is not a number: field {name!r} "
                                     f"holds {token!r} in {' '.join(tokens)!r}") from None
         raise
+    _check_integer_fields(values, header, rows, numbers, path)
     data = np.empty(len(rows), dtype)
     column = 0
     for name, count in zip(dtype.names, header.counts):
@@ -163,6 +167,25 @@ def _ascii_data(raw: bytes, header: PcdHeader, path) -> np.ndarray:
         data[name] = block[:, 0] if count == 1 else block
         column += count
     return data
+
+
+def _check_integer_fields(values: np.ndarray, header: PcdHeader, rows: list, numbers: list, path) -> None:
+    """ScanError naming the line, field and token where an ASCII value of a TYPE I or U field is not an
+    integer that the type holds (numpy would cast 1.5 to 1 and −2 to 4294967294 without a word)."""
+    column = 0
+    for name, kind, size, count in zip(header.fields, header.types, header.sizes, header.counts):
+        block = values[:, column:column + count]
+        if kind in ("I", "U"):
+            limits = np.iinfo(TYPES[(kind, size)])
+            with np.errstate(invalid="ignore"):
+                bad = (block != np.floor(block)) | (block < limits.min) | (block > limits.max)
+            if np.any(bad):
+                row, offset = np.argwhere(bad)[0]
+                what = "unsigned integers" if kind == "U" else "integers"
+                raise ScanError(f"PCD file '{path}' line {numbers[row]}: field {name!r} holds "
+                                f"{rows[row][column + offset]}, but its TYPE {kind} SIZE {size} holds {what} "
+                                f"{limits.min} … {limits.max} ({int(bad.any(axis=1).sum())} such lines)")
+        column += count
 
 
 def _binary_data(raw: bytes, header: PcdHeader, path) -> np.ndarray:
@@ -176,6 +199,7 @@ def _binary_data(raw: bytes, header: PcdHeader, path) -> np.ndarray:
         if len(body) > expected and bytes(body[expected:]).strip(b"\0\n\r"):
             raise ScanError(f"PCD file '{path}' holds more data than its header declares: {len(body)} bytes where "
                             f"POINTS {header.points} × {dtype.itemsize} bytes per point make {expected}")
+        header.trailing_bytes = len(body) - expected  # the caller says so (readers.pcd: once per folder)
         return np.frombuffer(body, dtype, count=header.points)
     if header.points == 0:
         return np.empty(0, dtype)
@@ -221,8 +245,16 @@ def read_pcd_header(path) -> PcdHeader:
     return parse_header(raw, path)
 
 
+def trailing_bytes_message(path, header: PcdHeader) -> str:
+    """What to say of a binary file with bytes after its points (header.trailing_bytes)."""
+    return (f"PCD file '{path}': {header.trailing_bytes} bytes after the {header.points} points its header "
+            f"declares, all zeros or line breaks (PCL pads its binary files so); left out")
+
+
 def read_pcd(path):
-    """(header, structured array of the points) of a PCD file; raises ScanError naming the file."""
+    """(header, structured array of the points) of a PCD file; raises ScanError naming the file. Bytes
+    after a binary file's points that are all zeros or line breaks are left out and counted in
+    header.trailing_bytes (any other is an error)."""
     path = Path(path)
     try:
         raw = path.read_bytes()
