@@ -40,10 +40,12 @@ class PointerGrid(Grid):
                 return
             except pointer_memory.PointerMemoryError:
                 pass  # count exactly
-        blocks = np.asarray(blocks_of(self.leaf), np.int64)
-        if len(blocks):
-            blocks = blocks.copy()
-            blocks[:, 0] += self.index_lo // self.leaf  # grid blocks → the field's (this slot's range)
+        blocks = np.asarray(blocks_of(self.leaf), np.int64).reshape(-1, self.dim)
+        # Only blocks inside the grid can be activated (kernels reject keys beyond it), and Taichi may be
+        # asked about no other: is_active on a cell outside a pointer SNode reads outside it.
+        inside = np.all((blocks >= 0) & (blocks < np.asarray(self.shape, np.int64) // self.leaf), axis=1)
+        blocks = blocks[inside]
+        blocks[:, 0] += self.index_lo // self.leaf  # grid blocks → the field's (this slot's range)
         new = pointer_memory.new_blocks_among(self.arena, blocks)
         pointer_memory.check_growth(self.arena, _arenas, new, budget.pointer_bytes)
 
