@@ -91,9 +91,9 @@ def retire(arena) -> None:
 class PointerMemoryError(ValueError):
     """Blocks a pointer grid cannot activate without passing the pool's limit."""
 
-    def __init__(self, message: str, need: int, held: int, limit: int):
+    def __init__(self, message: str, need: int, held: int, limit: int, blocks: int = 0):
         super().__init__(message)
-        self.need, self.held, self.limit = need, held, limit
+        self.need, self.held, self.limit, self.blocks = need, held, limit, blocks
 
     @property
     def figures(self) -> str:
@@ -114,7 +114,7 @@ def check_growth(arena, arenas, new_blocks: int, limit: int = POINTER_BYTES_LIMI
             f"({need / 2 ** 30:.2f} GiB) beside the {held / 2 ** 30:.2f} GiB its pointer trees hold, over "
             f"{limit / 2 ** 30:.2f} GiB: Taichi 1.7.4's pointer memory crashes near 2 GiB in a process "
             f"whatever the machine has. Use the hashed layout (--layout hashed, up to TIBKI_DENSE_BYTES), a "
-            f"smaller --max-range, a coarser --resolution, or tiles (--tile-size)", need, held, limit)
+            f"smaller --max-range, a coarser --resolution, or tiles (--tile-size)", need, held, limit, new_blocks)
 
 
 def new_blocks_among(arena, coords: np.ndarray) -> int:

@@ -362,8 +362,15 @@ class BKIMap:
         grid given."""
         key_lo = self._key_lo.astype(np.int64)
         bound = (lambda leaf: bound_of(key_lo, leaf)) if bound_of is not None else None
+        computed = {}  # the blocks by leaf size, computed once (a move to the hashed layout asks again)
+
+        def blocks(leaf):
+            if leaf not in computed:
+                computed[leaf] = blocks_of(key_lo, leaf)
+            return computed[leaf]
+
         try:
-            (grid or self._grid).reserve(lambda leaf: blocks_of(key_lo, leaf),
+            (grid or self._grid).reserve(blocks,
                                          may_grow=not any(v.alive for v in self._views), budget=grid_budget(),
                                          bound_of=bound)
         except PoolFullError as exc:
@@ -374,7 +381,7 @@ class BKIMap:
         except PointerMemoryError as exc:
             if grid is None and self._temporal is None and not any(v.alive for v in self._views):
                 self._move_to_hashed(exc)
-                return self._reserve(blocks_of, bound_of=bound_of)
+                return self._reserve(lambda lo, leaf: blocks(leaf))
             raise ExtentError(f"{exc} (TIBKI_POINTER_BYTES={grid_budget().pointer_bytes} sets this limit)") from None
         except ValueError as exc:
             raise ExtentError(f"{exc}: raise TIBKI_DENSE_BYTES or map less at once") from None
@@ -386,9 +393,11 @@ class BKIMap:
                                    f"crashes near 2 GiB): it moves to the hashed layout and goes on"))
         keys, counts, _, _ = self._grid.compact(self._field_key_lo)  # local keys
         old = self._grid
+        # a pool for the blocks held and those the scatter needs, so that it need not grow at once
+        blocks = max(self.config.pool_blocks, old.active_blocks() + why.blocks)
         try:
             self._grid = make_grid("hashed", self.dim, old.shape, self._key_lo, self.num_class, ti.f32,
-                                   pool_blocks=self.config.pool_blocks, budget=grid_budget())
+                                   pool_blocks=blocks, budget=grid_budget())
         except ValueError as exc:
             raise ExtentError(budget_hint(exc)) from None
         release_grid(old)
