@@ -136,7 +136,7 @@ def free_samples_of_beams(beam_ends: Points, origin: ti.types.ndarray(dtype=ti.f
                           dim: ti.template(), origin_per_beam: ti.i32,
                           counts: ti.types.ndarray(dtype=ti.i32, ndim=1),
                           origin_flags: ti.types.ndarray(dtype=ti.i32, ndim=1),
-                          offsets: ti.types.ndarray(dtype=ti.i64, ndim=1), out: Points,
+                          offsets: ti.types.ndarray(dtype=ti.i32, ndim=1), out: Points,
                           bad: ti.types.ndarray(dtype=ti.i32, ndim=1)):
     """Free samples of every beam origin → end: at d = r, 2r, … while d < l, one at l − r, plus the origin.
 
@@ -147,7 +147,8 @@ def free_samples_of_beams(beam_ends: Points, origin: ti.types.ndarray(dtype=ti.f
 
     With write = 0 (the count pass), counts[b] gets beam b's number of stored samples and
     origin_flags[b] 1 where the beam samples the origin; with write = 1, beam b's samples go to
-    out[offsets[b] …] (int64 exclusive prefix sums of the counts; the caller sized out from them).
+    out[offsets[b] …] (int32 exclusive prefix sums of the counts: Vulkan has no 64-bit integers; the
+    caller sized out from them).
     With origin_per_beam the origin is one of each beam's stored samples; without, it is only
     flagged (the caller stores it once, weighted by the flags' sum: the one cell every beam samples).
 
@@ -165,7 +166,7 @@ def free_samples_of_beams(beam_ends: Points, origin: ti.types.ndarray(dtype=ti.f
             length -= margin
         n = 0
         room = 0
-        at = ti.cast(0, ti.i64)
+        at = 0
         if write:
             at, room = offsets[b], counts[b]
         d = free_res

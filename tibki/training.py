@@ -231,20 +231,20 @@ class TrainingBuilder:
                 np.float32(cfg.free_span), np.int32(hit_beams))
         counts = np.zeros(len(beam_ends), np.int32)
         flags = np.zeros(len(beam_ends), np.int32)
-        offsets = np.zeros(max(len(beam_ends), 1), np.int64)
+        offsets = np.zeros(max(len(beam_ends), 1), np.int32)
         bad = np.zeros(1, np.int32)
         no_points = np.zeros((1, self.dim), np.float32)
         ds_kernels.free_samples_of_beams(*args, 0, self.dim, int(per_beam), counts, flags, offsets, no_points, bad)
         weight = 0 if per_beam else int(flags.sum())
         lead = 1 if weight else 0  # the origin's row
-        np.cumsum(counts[:-1], dtype=np.int64, out=offsets[1:len(beam_ends)])
-        offsets += lead
         total = lead + int(counts.sum(dtype=np.int64))
-        check_sample_count(total, self.dim)
+        check_sample_count(total, self.dim)  # (before the int32 prefix sums, which it keeps from overflowing)
+        np.cumsum(counts[:-1], dtype=np.int32, out=offsets[1:len(beam_ends)])
+        offsets += lead
         out = np.empty((max(total, 1), self.dim), np.float32)
-        if lead:
-            out[0] = origin
         ds_kernels.free_samples_of_beams(*args, 1, self.dim, int(per_beam), counts, flags, offsets, out, bad)
+        if lead:  # after the kernel: on Vulkan the rows it does not write do not come back as they went in
+            out[0] = origin
         if bad[0]:
             raise InternalKernelError(f"free samples: {int(bad[0])} beam(s) gave another number of samples when "
                                       f"written than when counted")
