@@ -14,7 +14,8 @@ float32 points, and the cell is one correctly rounded multiply and a floor of th
 no expression that LLVM could contract into an FMA in one kernel and not in the other. (Free
 samples used to be recomputed from o + dir·d in each pass; a sample on a cell face then landed in a
 cell MARK never marked, and ACCUMULATE wrote sums[-1]: heap corruption on long-range scans.) Free
-samples are therefore written once (COUNT, then WRITE) and down-sampled as points. Every index is
+samples are therefore written once (`free_samples_of_beams`: a count, then a write) and down-sampled
+as points. Every index is
 checked all the same: a cell outside the scratch grid, a slot that is not this pass's number, or a
 label outside the count table is counted in `bad` and never written through.
 """
@@ -22,8 +23,8 @@ import taichi as ti
 
 from .scatter import Keys, Labels, Points
 
-# What a pass over points or free samples does with each one.
-MARK, ACCUMULATE, COUNT, WRITE = 0, 1, 2, 3
+# What a pass over stored points does with each one.
+MARK, ACCUMULATE = 0, 1
 
 
 @ti.func

@@ -373,7 +373,8 @@ def check_pool_budget(blocks: int, bytes_per_block: int, budget: GridBudget) -> 
 
 def _hashed_arena(dim: int, channels: int, dtype, blocks: int, budget: GridBudget, capacity: int = 0) -> Arena:
     """A new one-slot hashed arena whose pool holds `blocks` leaf blocks: capacity (default
-    INITIAL_POOL_BLOCKS), doubled until they fit, within budget.dense_bytes."""
+    INITIAL_POOL_BLOCKS), or when they do not fit the larger of twice that and 1.25 × blocks, within
+    budget.dense_bytes."""
     leaf = leaf_block(dim, channels)
     bytes_per_block = block_bytes(dim, leaf, channels)
     check_pool_budget(blocks, bytes_per_block, budget)
@@ -381,8 +382,8 @@ def _hashed_arena(dim: int, channels: int, dtype, blocks: int, budget: GridBudge
     if blocks > most:
         raise ValueError(f"the map needs {blocks} blocks, over the {most} of {leaf}^{dim} voxels one pool can number")
     capacity = capacity or INITIAL_POOL_BLOCKS
-    while capacity < blocks:
-        capacity *= 2
+    if capacity < blocks:  # geometric growth, without doubling past a large need (a pool is zeroed memory)
+        capacity = max(2 * capacity, blocks + blocks // 4)
     capacity = max(blocks, 1, min(capacity, budget.dense_bytes // bytes_per_block, most))
     arena = Arena(dim, (capacity * leaf,) + (leaf,) * (dim - 1), channels, dtype, 1, "hashed")
     _arenas.append(arena)

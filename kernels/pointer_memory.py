@@ -102,19 +102,23 @@ class PointerMemoryError(ValueError):
                 f"{self.limit / 2 ** 30:.2f} GiB")
 
 
+def fits(arena, arenas, new_blocks: int, limit: int = POINTER_BYTES_LIMIT) -> bool:
+    """Whether activating new_blocks leaf blocks of arena keeps the pointer trees within `limit`."""
+    return not applies() or held_bytes(arenas) + growth_bytes(arena, new_blocks) <= limit
+
+
 def check_growth(arena, arenas, new_blocks: int, limit: int = POINTER_BYTES_LIMIT) -> None:
     """Raise PointerMemoryError when activating new_blocks leaf blocks of arena could pass `limit`."""
-    if not applies():
+    if fits(arena, arenas, new_blocks, limit):
         return
     held = held_bytes(arenas)
     need = growth_bytes(arena, new_blocks)
-    if held + need > limit:
-        raise PointerMemoryError(
-            f"the sparse layout would need up to {new_blocks} more blocks of {arena.leaf_block_bytes} bytes "
-            f"({need / 2 ** 30:.2f} GiB) beside the {held / 2 ** 30:.2f} GiB its pointer trees hold, over "
-            f"{limit / 2 ** 30:.2f} GiB: Taichi 1.7.4's pointer memory crashes near 2 GiB in a process "
-            f"whatever the machine has. Use the hashed layout (--layout hashed, up to TIBKI_DENSE_BYTES), a "
-            f"smaller --max-range, a coarser --resolution, or tiles (--tile-size)", need, held, limit, new_blocks)
+    raise PointerMemoryError(
+        f"the sparse layout would need up to {new_blocks} more blocks of {arena.leaf_block_bytes} bytes "
+        f"({need / 2 ** 30:.2f} GiB) beside the {held / 2 ** 30:.2f} GiB its pointer trees hold, over "
+        f"{limit / 2 ** 30:.2f} GiB: Taichi 1.7.4's pointer memory crashes near 2 GiB in a process "
+        f"whatever the machine has. Use the hashed layout (--layout hashed, up to TIBKI_DENSE_BYTES), a "
+        f"smaller --max-range, a coarser --resolution, or tiles (--tile-size)", need, held, limit, new_blocks)
 
 
 def new_blocks_among(arena, coords: np.ndarray) -> int:

@@ -34,12 +34,9 @@ class PointerGrid(Grid):
         if not pointer_memory.applies():
             return
         budget = budget or self.budget
-        if bound_of is not None:
-            try:
-                pointer_memory.check_growth(self.arena, _arenas, int(bound_of(self.leaf)), budget.pointer_bytes)
-                return
-            except pointer_memory.PointerMemoryError:
-                pass  # count exactly
+        if bound_of is not None and pointer_memory.fits(self.arena, _arenas, int(bound_of(self.leaf)),
+                                                        budget.pointer_bytes):
+            return  # else count the new blocks exactly
         blocks = np.asarray(blocks_of(self.leaf), np.int64).reshape(-1, self.dim)
         # Only blocks inside the grid can be activated (kernels reject keys beyond it), and Taichi may be
         # asked about no other: is_active on a cell outside a pointer SNode reads outside it.
@@ -204,7 +201,7 @@ class HashedPool(_NumberedBlocks):
             raise PoolFullError(needed, table.capacity)
         if needed > table.capacity:
             old = self.arena
-            self.arena = _hashed_arena(self.dim, self.channels, old.dtype, needed, budget, 2 * old.table.capacity)
+            self.arena = _hashed_arena(self.dim, self.channels, old.dtype, needed, budget, old.table.capacity)
             copy_blocks(old.field, self.arena.field, old.table.used, self.leaf, self.channels)
             self.arena.free_slots.pop()
             self.arena.table.assign(np.concatenate([old.table.blocks, new]))

@@ -123,15 +123,10 @@ class TrainingBuilder:
     def _scratch(self) -> Grid:
         # Taken from the pool for one build() only, so every map of this geometry shares one tree.
         if self._grid is None:
-            try:
-                if self.host_downsampling:  # the COUNT and WRITE passes never touch slots: a tiny dense stand-in
-                    self._grid = make_grid("dense", self.dim, (1,) * self.dim, np.zeros(self.dim, np.int32), 0, ti.i32,
-                                           budget=grid_budget())
-                else:
-                    # (with ds ≤ 0 the COUNT and WRITE passes never touch slots: any grid of this rank will do)
-                    self._grid = make_grid("sparse", self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True,
-                                           budget=grid_budget())
-                    self._grid.take_for(self._owner)
+            try:  # (only device down-sampling uses it: host down-sampling and free samples never do)
+                self._grid = make_grid("sparse", self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True,
+                                       budget=grid_budget())
+                self._grid.take_for(self._owner)
             except RuntimeError as exc:
                 raise RuntimeError(budget_hint(exc)) from None
         return self._grid
