@@ -15,13 +15,14 @@ from .errors import ExtentError, InputWarning, ScanError
 from .kernels import continuous as continuous_kernels
 from .kernels import extract as extract_kernels
 from .kernels import scatter as scatter_kernels
+from .kernels.binned_scatter import BinnedScatter
 from .kernels.grid import PoolFullError, release_grid
 from .kernels.pointer_memory import PointerMemoryError
 from .kernels.hashed import blocks_in_box, blocks_touched, unique_blocks
 from .kernels.storage import make_grid
-from .runtime import budget_hint, grid_budget, pointer_snodes_supported, require_taichi
+from .runtime import budget_hint, cpu_threads, grid_budget, pointer_snodes_supported, require_taichi, running_arch
 from .scan_input import apply_pose, as_flow, as_labels, as_origin, as_points
-from .training import ScanStats, TrainingBuilder, TrainingSet
+from .training import InternalKernelError, ScanStats, TrainingBuilder, TrainingSet
 from .voxels import Posterior, VoxelTable
 
 OUT_OF_EXTENT = ("raise", "drop")
@@ -90,6 +91,7 @@ class BKIMap:
         self._priors = np.asarray(cfg.class_priors, np.float32)
         self._state_rule = np.asarray(cfg.state_rule_vector(), np.float32)
         self._builder = TrainingBuilder(cfg, host_downsampling=self._grid.downsamples_on_host)
+        self._binned = BinnedScatter() if running_arch() == "cpu" else None  # the CPU's update (kernels/binned_scatter.py)
         self._temporal = None
         if cfg.temporal:
             from .dynamics import TemporalModel
@@ -343,17 +345,27 @@ class BKIMap:
                       bound_of=lambda lo, leaf: blocks_in_box(points, self._inv_res, lo, radius, leaf,
                                                               self._grid.shape))
         grid = self._grid
-        if sparse:
+        if not sparse:
+            scatter_kernels.scatter_counting(grid.field, grid.address, points, labels, self._field_key_lo,
+                                             self._inv_res)
+        elif not self._scatter_binned(grid, points, labels, radius):
             scatter_kernels.scatter_ball(grid.field, grid.address, points, labels, NO_SPEEDS, self._field_key_lo,
                                          self._inv_res, np.float32(radius), np.array([self.config.sf2], np.float32),
                                          scatter_kernels.SPARSE_MASS)
-        else:
-            scatter_kernels.scatter_counting(grid.field, grid.address, points, labels, self._field_key_lo,
-                                             self._inv_res)
         if self.config.keep_training:
             self._training.append((points.copy(), labels.copy()))
             self._bins = None
         self.training_inserted += len(points)
+
+    def _scatter_binned(self, grid, points: np.ndarray, labels: np.ndarray, radius: float) -> bool:
+        """The CPU's binned update (kernels/binned_scatter.py); False where it does not apply."""
+        if self._binned is None or not self._binned.applies(radius):
+            return False
+        failed = self._binned(grid, points, labels, self._field_key_lo, self._inv_res, radius, self.config.sf2,
+                              cpu_threads())
+        if failed:
+            raise InternalKernelError(f"binned scatter: {failed}")
+        return failed is not None
 
     def _reserve(self, blocks_of, grid=None, bound_of=None) -> None:
         """Storage for the blocks blocks_of(key_lo, leaf) names, before a kernel writes them (the hashed

@@ -43,6 +43,12 @@ def pointer_snodes_supported() -> bool:
     return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64, ti.cuda)
 
 
+def cpu_threads() -> int:
+    """Threads of the initialised CPU backend (cpu_max_num_threads)."""
+    require_taichi()
+    return int(ti.lang.impl.current_cfg().cpu_max_num_threads)
+
+
 def running_arch() -> str:
     """The backend Taichi actually runs on, by tibki's names: 'cpu' (x64 or arm64), 'cuda', 'vulkan',
     'metal', 'opengl', …. Taichi falls back to the CPU without an error when a backend is missing."""
