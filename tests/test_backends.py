@@ -38,8 +38,10 @@ def sparse_maps():
     return out
 
 
-@pytest.mark.parametrize("arch, layout", [("cpu", "hashed"), ("cpu", "dense"), ("vulkan", "auto"),
-                                          ("vulkan", "dense"), ("opengl", "auto")])
+@pytest.mark.parametrize("arch, layout", [("cpu", "hashed"), ("cpu", "dense"),
+                                          *[pytest.param(arch, layout, marks=pytest.mark.slow)  # ~25 s each
+                                            for arch, layout in (("vulkan", "auto"), ("vulkan", "dense"),
+                                                                 ("opengl", "auto"))]])
 def test_backend_and_layout_give_the_same_map(sparse_maps, tmp_path, arch, layout):
     env = dict(os.environ)
     env.setdefault("EGL_PLATFORM", "surfaceless")  # OpenGL without a display (Mesa's llvmpipe in CI)

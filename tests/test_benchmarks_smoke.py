@@ -1,5 +1,9 @@
 """The benchmark scripts run end to end at a tiny size (a smoke test: no timing is asserted)."""
+import pytest
+
 from conftest import DATA, load_script
+
+pytestmark = pytest.mark.slow  # (3 min in all: `pytest -m slow`, which CI runs)
 
 
 def load(name):

@@ -8,6 +8,8 @@ from tibki.cli import app
 from tibki.evaluation.experiment import octomap_available
 from without_open3d import run_cli_without_open3d
 
+pytestmark = pytest.mark.slow  # the dynamic demo end to end (~35 s)
+
 
 @pytest.fixture(scope="module")
 def dynamic_demo(tmp_path_factory):

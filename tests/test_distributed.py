@@ -81,6 +81,7 @@ def test_two_local_workers_equal_one_process(scan_folder, reference, tmp_path):
     assert summary["dask"]["chunk_size"] == SCANS // 2  # by default one chunk per worker thread
 
 
+@pytest.mark.slow  # (~45 s)
 def test_tiled_map_info_export_and_query_match_the_whole_map(scan_folder, reference, tmp_path):
     out = tmp_path / "tiled"
     result = runner.invoke(app, ["fuse", str(scan_folder), "-o", str(out), "--workers", "2", "--chunk-size", "3",
