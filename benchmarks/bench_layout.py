@@ -1,14 +1,14 @@
-"""Grid layouts by measurement: the sparse grid's leaf block size, and the three layouts side by side.
+"""Grid layouts by measurement: the pointer grid's leaf block size, and the three layouts side by side.
 
-1. Leaf blocks (sparse layout only): the same training points (one simulated 64 × 2048 LiDAR scan,
+1. Leaf blocks (pointer layout only): the same training points (one simulated 64 × 2048 LiDAR scan,
    0.1 m, ℓ 0.3) into maps whose 3-D leaf blocks are 4³ and 8³ voxels (16³ would exceed the 8 KB
    node size that keeps Taichi 1.7.4 stable, see kernels/grid.py).
-2. Layouts, in the same process on the same scan: sparse (pointer SNodes; CPU and CUDA only),
+2. Layouts, in the same process on the same scan: pointer (pointer SNodes; CPU and CUDA only),
    hashed (a pool of blocks behind a hash table; the default without pointer SNodes) and dense
    (a window of the extent), each in a 64 × 64 × 12.8 m map that the dense window can hold.
    "update" re-inserts the training points into blocks that exist; "new map" is insert_scan
    end to end into an empty map (block allocation included); then extract(). Ratios are to
-   the sparse layout of the same run.
+   the pointer layout of the same run.
 
     python benchmarks/bench_layout.py [--tiny] [--threads 2] [--arch cpu|vulkan|cuda] [--json out.json]
 """
@@ -38,13 +38,13 @@ def best_of(repeats: int, run) -> float:
 
 
 def leaf_rows(points, origin, repeats: int) -> list:
-    """Scatter rate and bytes per observed voxel of the sparse layout with 4³ and 8³ leaf blocks."""
+    """Scatter rate and bytes per observed voxel of the pointer layout with 4³ and 8³ leaf blocks."""
     rows = []
     default_leaf = grid_module.MAX_LEAF_BLOCK[3]
     try:
         for leaf in (4, 8):
             grid_module.MAX_LEAF_BLOCK[3] = leaf
-            bki_map = tibki.BKIMap(tibki.MapConfig(max_range=30.0, layout="sparse"))
+            bki_map = tibki.BKIMap(tibki.MapConfig(max_range=30.0, layout="pointer"))
             training = bki_map.training_from_scan(points, origin=origin)
             bki_map.insert_training(training.points, training.labels)  # compile + fill
             seconds = best_of(repeats, lambda: bki_map.insert_training(training.points, training.labels))
@@ -60,7 +60,7 @@ def leaf_rows(points, origin, repeats: int) -> list:
 
 def layout_rows(points, origin, repeats: int) -> list:
     """Update rate, end-to-end insert into a new map and extract time of each layout the backend has."""
-    layouts = (["sparse"] if pointer_snodes_supported() else []) + ["hashed", "dense"]
+    layouts = (["pointer"] if pointer_snodes_supported() else []) + ["hashed", "dense"]
     rows = []
     for layout in layouts:
         config = tibki.MapConfig(max_range=30.0, layout=layout, extent=LAYOUT_EXTENT)
@@ -82,10 +82,10 @@ def layout_rows(points, origin, repeats: int) -> list:
                      "update_training_points_per_s": len(training.points) / update,
                      "new_map_ms_per_scan": 1e3 * new_map, "extract_ms": 1e3 * extract,
                      "observed_voxels": len(table[0]), "bytes_per_observed_voxel": stats["bytes_per_observed_voxel"]})
-    if layouts[0] == "sparse":
+    if layouts[0] == "pointer":
         for row in rows:
-            row["update_vs_sparse"] = row["update_training_points_per_s"] / rows[0]["update_training_points_per_s"]
-            row["new_map_vs_sparse"] = rows[0]["new_map_ms_per_scan"] / row["new_map_ms_per_scan"]
+            row["update_vs_pointer"] = row["update_training_points_per_s"] / rows[0]["update_training_points_per_s"]
+            row["new_map_vs_pointer"] = rows[0]["new_map_ms_per_scan"] / row["new_map_ms_per_scan"]
     return rows
 
 
@@ -113,12 +113,12 @@ def main(args=None) -> dict:
         for r in result["leaf"]:
             print(f"{r['leaf']:>5} {r['training_points_per_s']:>12.3g} {r['bytes_per_observed_voxel']:>12.1f} "
                   f"{r['observed_voxels']:>10}")
-    print(f"\n{result['arch']}: {'layout':>7} {'update pts/s':>13} {'× sparse':>9} {'new map ms':>11} "
-          f"{'× sparse':>9} {'extract ms':>11} {'bytes/voxel':>12}")
+    print(f"\n{result['arch']}: {'layout':>7} {'update pts/s':>13} {'× pointer':>9} {'new map ms':>11} "
+          f"{'× pointer':>9} {'extract ms':>11} {'bytes/voxel':>12}")
     for r in result["layouts"]:
         print(f"{'':{len(result['arch']) + 1}} {r['layout']:>7} {r['update_training_points_per_s']:>13.3g} "
-              f"{r.get('update_vs_sparse', float('nan')):>9.2f} {r['new_map_ms_per_scan']:>11.1f} "
-              f"{r.get('new_map_vs_sparse', float('nan')):>9.2f} {r['extract_ms']:>11.1f} "
+              f"{r.get('update_vs_pointer', float('nan')):>9.2f} {r['new_map_ms_per_scan']:>11.1f} "
+              f"{r.get('new_map_vs_pointer', float('nan')):>9.2f} {r['extract_ms']:>11.1f} "
               f"{r['bytes_per_observed_voxel']:>12.1f}")
     if opts.json:
         with open(opts.json, "w") as f:

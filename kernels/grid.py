@@ -6,7 +6,7 @@ leaf blocks found through a hash table ("hashed", kernels/hashed.py).
 Several pointer levels keep the top-level pointer array small: one pointer level over
 a 1 km × 1 km × 64 m extent at 0.1 m costs 2 GB of RSS on finalize alone.
 
-Taichi 1.7.x corrupts the heap once a process has built some 16-30 sparse trees (measured
+Taichi 1.7.x corrupts the heap once a process has built some 16-30 pointer trees (measured
 here; cf. taichi #8750), and never returns pointer memory to the OS (taichi #5777). So the
 grids of one rank, class count and dtype share an arena: one tree with SLOTS_PER_ARENA
 slots stacked along axis 0. A grid is a slot; destroying a map clears its slot for the next.
@@ -51,7 +51,7 @@ SMALL_LEAF = {3: 2}
 
 @dataclass(frozen=True)
 class GridBudget:
-    """What grids may allocate: sparse trees in a process (Taichi 1.7.x crashes after some 16-30,
+    """What grids may allocate: pointer trees in a process (Taichi 1.7.x crashes after some 16-30,
     cf. taichi #8750), bytes of one dense window or hashed pool, and bytes of Taichi's pointer memory
     (kernels/pointer_memory.py). The caller chooses; tibki reads TIBKI_MAX_TREES, TIBKI_DENSE_BYTES and
     TIBKI_POINTER_BYTES (tibki.runtime.grid_budget)."""
@@ -118,10 +118,12 @@ class Arena:
     few trees however many maps it makes: Taichi 1.7.x crashes after some 16-30 trees.
     """
 
-    def __init__(self, dim: int, slot_shape: tuple, channels: int, dtype, slots: int, layout: str = "sparse"):
-        self.dim, self.channels, self.dtype, self.slots, self.layout = dim, channels, dtype, slots, layout
+    def __init__(self, grid_type, dim: int, slot_shape: tuple, channels: int, dtype, slots: int):
+        # grid_type: the layout (a Grid subclass of kernels/storage.py) whose grids this arena holds
+        self.grid_type, self.layout = grid_type, grid_type.layout
+        self.dim, self.channels, self.dtype, self.slots = dim, channels, dtype, slots
         self.leaf = leaf_block(dim, channels)
-        branching = pointer_branching(dim, self.leaf) if layout == "sparse" else ()
+        branching = pointer_branching(dim, self.leaf) if grid_type.pointer_levels else ()
         self.span = self.leaf * int(np.prod(branching))
         self.slot_shape = tuple(int(n) for n in slot_shape)
         shape = (self.slot_shape[0] * slots,) + self.slot_shape[1:]
@@ -129,8 +131,8 @@ class Arena:
         chan = (1,) if channels else ()
         builder = ti.FieldsBuilder()
         self.field = ti.field(dtype)
-        # dense and hashed: backends without pointer SNodes (Vulkan, Metal, OpenGL) get dense blocks
-        top = builder.pointer if layout == "sparse" else builder.dense
+        # without pointer levels (backends without pointer SNodes: Vulkan, Metal, OpenGL) blocks are dense
+        top = builder.pointer if grid_type.pointer_levels else builder.dense
         levels = [top(axes, tuple(n // self.span for n in shape) + chan)]
         for b in branching:
             levels.append(levels[-1].pointer(axes, (b,) * dim + chan))
@@ -140,8 +142,8 @@ class Arena:
         self.levels = tuple(levels)
         # voxels per cell of each pointer level along an axis, top first
         self.level_spans = tuple(self.leaf * int(np.prod(branching[j:])) for j in range(len(branching) + 1))
-        # the hashed layout's slot shape is its pool: capacity blocks along axis 0
-        self.table = HashedBlocks(builder, dim, shape[0] // self.leaf, self.leaf) if layout == "hashed" else None
+        # a block table's slot shape is its pool: capacity blocks along axis 0
+        self.table = HashedBlocks(builder, dim, shape[0] // self.leaf, self.leaf) if grid_type.block_table else None
         self.tree = builder.finalize()
         if self.table is not None:
             self.table.reset()
@@ -150,23 +152,26 @@ class Arena:
         self.left_marked_by = [None] * slots  # per slot, who gave it back with its cells uncleared (Grid.take_for)
         self.owed_clears = {}  # slot → the grid given back without its clear (release_grid)
         global _trees_built
-        if layout == "sparse":  # the heap corruption that caps trees was measured with pointer trees only
+        if grid_type.pointer_levels:  # the heap corruption that caps trees was measured with pointer trees only
             _trees_built += 1
+
+    @property
+    def pointer_levels(self) -> bool:
+        """Whether pointer SNodes sit above the leaf blocks (their memory is Taichi's pointer pool)."""
+        return self.grid_type.pointer_levels
 
     @property
     def leaf_block_bytes(self) -> int:
         """Bytes of one leaf block (4-byte values)."""
         return block_bytes(self.dim, self.leaf, self.channels)
 
-    def fits(self, dim: int, channels: int, dtype, shape: tuple, layout: str = "sparse") -> bool:
-        """Whether a free slot of this arena can hold a grid of this kind and shape."""
-        kind = (self.dim, self.channels, self.dtype, self.leaf, self.layout)
-        if not self.free_slots or kind != (dim, channels, dtype, leaf_block(dim, channels), layout):
+    def fits(self, grid_type, dim: int, channels: int, dtype, shape: tuple, pool_blocks: int = 0) -> bool:
+        """Whether a free slot of this arena can hold a grid of this layout, kind and shape."""
+        kind = (self.grid_type, self.dim, self.channels, self.dtype, self.leaf)
+        if self.tree is None or not self.free_slots or kind != (grid_type, dim, channels, dtype,
+                                                                 leaf_block(dim, channels)):
             return False
-        if layout == "hashed":  # a pool of any capacity serves any extent
-            return True
-        return (all(have >= need for have, need in zip(self.slot_shape, shape))
-                and (layout == "sparse" or tuple(shape) == self.slot_shape))  # a dense window is exactly its size
+        return grid_type.slot_serves(self, shape, pool_blocks)
 
     def destroy(self) -> None:
         """Destroy the tree; every grid of this arena becomes invalid. Metal and OpenGL cannot destroy
@@ -203,6 +208,32 @@ class Grid:
     key_lo: np.ndarray  # (dim,) int32
     voxels: tuple  # voxels per axis the grid covers (≤ the slot's shape)
     budget: GridBudget = DEFAULT_BUDGET  # what a hashed pool may grow to
+
+    # What a layout is: each storage type of kernels/storage.py sets these (class attributes, not fields).
+    layout = None  # its name (MapConfig.layout)
+    pointer_levels = False  # pointer SNodes above the leaf blocks: Taichi's pointer pool and tree cap apply
+    block_table = False  # blocks live in a pool and are found through a hash table (kernels/hashed.py)
+    sized_ahead = False  # new arenas are built larger than asked (round_up, at_least), so later grids fit
+    slots_per_arena = 1
+
+    @classmethod
+    def span(cls, dim: int, leaf: int) -> int:
+        """Voxels per axis that a grid's shape is rounded up to: one leaf block."""
+        return leaf
+
+    @classmethod
+    def check_request(cls, dim: int, shape: tuple, channels: int, budget: GridBudget) -> None:
+        """Raise ValueError when this layout cannot hold a grid of this shape within budget."""
+
+    @classmethod
+    def slot_serves(cls, arena: Arena, shape: tuple, pool_blocks: int) -> bool:
+        """Whether a free slot of this layout's arena can hold a grid of this shape."""
+        return all(have >= need for have, need in zip(arena.slot_shape, shape))
+
+    @classmethod
+    def new_arena(cls, dim: int, shape: tuple, channels: int, dtype, pool_blocks: int, budget: GridBudget) -> Arena:
+        """A new arena for grids of this layout, slot_shape `shape`."""
+        return new_arena(cls, dim, shape, channels, dtype, cls.slots_per_arena)
 
     @property
     def field(self):
@@ -298,9 +329,8 @@ class Grid:
         """What kernels locate voxels with: the hashed grid's block table, or DIRECT (field index = grid index)."""
         return self.arena.table if self.arena.table is not None else DIRECT
 
-def grid_shape(dim: int, extent_voxels, leaf: int, layout: str = "sparse") -> tuple:
-    """Voxels per axis, rounded up to whole top-level cells (whole leaf blocks when dense)."""
-    span = leaf * int(np.prod(pointer_branching(dim, leaf))) if layout == "sparse" else leaf
+def grid_shape(extent_voxels, span: int) -> tuple:
+    """Voxels per axis, rounded up to whole cells of `span` voxels (a layout's Grid.span)."""
     return tuple(int(-(-int(n) // span) * span) for n in extent_voxels)
 
 
@@ -353,6 +383,11 @@ _trees_built = 0
 _undestroyed_trees = []  # kept referenced where the backend cannot destroy them
 
 
+def pointer_snodes_supported() -> bool:
+    """Whether the initialised backend has pointer SNodes (CPU and CUDA; not Vulkan, Metal, OpenGL)."""
+    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64, ti.cuda)
+
+
 def trees_can_be_destroyed() -> bool:
     """Whether the backend frees SNode trees (LLVM backends and Vulkan; not Metal or OpenGL)."""
     arch = ti.lang.impl.current_cfg().arch
@@ -371,10 +406,11 @@ def check_pool_budget(blocks: int, bytes_per_block: int, budget: GridBudget) -> 
                          f"{budget.dense_bytes / 2 ** 30:.2f} GiB")
 
 
-def _hashed_arena(dim: int, channels: int, dtype, blocks: int, budget: GridBudget, capacity: int = 0) -> Arena:
-    """A new one-slot hashed arena whose pool holds `blocks` leaf blocks: capacity (default
-    INITIAL_POOL_BLOCKS), or when they do not fit the larger of twice that and 1.25 × blocks, within
-    budget.dense_bytes."""
+def _hashed_arena(grid_type, dim: int, channels: int, dtype, blocks: int, budget: GridBudget,
+                  capacity: int = 0) -> Arena:
+    """A new one-slot arena of a block-table layout whose pool holds `blocks` leaf blocks: capacity
+    (default INITIAL_POOL_BLOCKS), or when they do not fit the larger of twice that and 1.25 × blocks,
+    within budget.dense_bytes."""
     leaf = leaf_block(dim, channels)
     bytes_per_block = block_bytes(dim, leaf, channels)
     check_pool_budget(blocks, bytes_per_block, budget)
@@ -385,62 +421,51 @@ def _hashed_arena(dim: int, channels: int, dtype, blocks: int, budget: GridBudge
     if capacity < blocks:  # geometric growth, without doubling past a large need (a pool is zeroed memory)
         capacity = max(2 * capacity, blocks + blocks // 4)
     capacity = max(blocks, 1, min(capacity, budget.dense_bytes // bytes_per_block, most))
-    arena = Arena(dim, (capacity * leaf,) + (leaf,) * (dim - 1), channels, dtype, 1, "hashed")
+    arena = Arena(grid_type, dim, (capacity * leaf,) + (leaf,) * (dim - 1), channels, dtype, 1)
     _arenas.append(arena)
     return arena
 
 
 def acquire_grid(grid_type, dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
-                 at_least=None, layout: str = "sparse", pool_blocks: int = 0,
-                 budget: GridBudget = DEFAULT_BUDGET) -> Grid:
-    """An empty grid_type grid (storage.make_grid picks it) covering extent_voxels voxels from key_lo:
-    a free slot of a fitting arena.
+                 at_least=None, pool_blocks: int = 0, budget: GridBudget = DEFAULT_BUDGET) -> Grid:
+    """An empty grid of grid_type (a layout of kernels/storage.py) covering extent_voxels voxels from
+    key_lo: a free slot of a fitting arena, or a new arena (grid_type.new_arena).
 
     round_up builds arenas of power-of-two cubes, so that later, larger requests still fit;
-    at_least (voxels per axis) is the smallest slot shape of a newly built arena. For backends
-    without pointer SNodes, layout "dense" builds a dense window (one slot per arena) and
-    "hashed" a pool of at least pool_blocks blocks behind a hash table, unbounded (see HashedPool.reserve).
-    Raises RuntimeError instead of building more trees than budget.max_trees, and ValueError when a
-    dense window would exceed budget.dense_bytes.
+    at_least (voxels per axis) is the smallest slot shape of a newly built arena. Both apply to layouts
+    whose arenas are sized ahead (grid_type.sized_ahead); pool_blocks is the smallest pool of a
+    block-table layout. Raises RuntimeError instead of building more pointer trees than
+    budget.max_trees, and ValueError where the layout refuses the request (grid_type.check_request).
     """
-    needed = voxels = grid_shape(dim, extent_voxels, leaf_block(dim, channels), layout)
-    if layout == "dense":
-        size = float(np.prod(needed, dtype=np.float64)) * max(channels, 1) * 4
-        if size > budget.dense_bytes or np.prod(needed, dtype=np.float64) > MAX_POOL_VOXELS:
-            raise ValueError(f"a dense grid of {list(needed)} voxels × {max(channels, 1)} values needs "
-                             f"{size / 2 ** 30:.1f} GiB, over the dense budget of {budget.dense_bytes / 2 ** 30:.1f} "
-                             f"GiB: give the map a smaller extent (MapConfig.extent)")
-        round_up, at_least = False, None
-    if layout == "hashed":
-        leaf = leaf_block(dim, channels)
-        if max(needed) // leaf >= 2 ** BITS[dim]:
-            raise ValueError(f"a hashed grid of {list(needed)} voxels has over 2^{BITS[dim]} blocks along an "
-                             f"axis: give the map a smaller extent or a coarser resolution")
-        round_up, at_least = False, None
-    fitting = [a for a in _arenas if a.tree is not None and a.fits(dim, channels, dtype, needed, layout)
-               and (a.table is None or a.table.capacity >= pool_blocks)]
+    leaf = leaf_block(dim, channels)
+    needed = voxels = grid_shape(extent_voxels, grid_type.span(dim, leaf))
+    grid_type.check_request(dim, needed, channels, budget)
+    fitting = [a for a in _arenas if a.fits(grid_type, dim, channels, dtype, needed, pool_blocks)]
     if fitting:
         arena = min(fitting, key=lambda a: float(np.prod(a.slot_shape, dtype=np.float64)))
     else:
-        if layout == "sparse" and _trees_built >= budget.max_trees:
+        if grid_type.pointer_levels and _trees_built >= budget.max_trees:
             raise RuntimeError(
-                f"tibki has built {_trees_built} sparse Taichi trees in this process, its limit "
+                f"tibki has built {_trees_built} pointer Taichi trees in this process, its limit "
                 f"(max_trees={budget.max_trees}): Taichi 1.7.x crashes once a process has built some "
                 f"16-30 field trees (cf. taichi #8750). Each tree holds {SLOTS_PER_ARENA} maps of one rank "
                 f"and class count; destroy maps you no longer need, or use fewer kinds of map at once.")
-        if round_up:  # one power-of-two cube, large from the start, so that later requests fit
+        if grid_type.sized_ahead and round_up:  # one power-of-two cube, large from the start
             side = 1 << int(np.ceil(np.log2(max(max(needed), MIN_ROUNDED_SIDE[dim]))))
             needed = (side,) * dim
-        if at_least is not None:  # build for the common size, so that later maps of it fit too
-            needed = grid_shape(dim, np.maximum(needed, at_least), leaf_block(dim, channels))
-        if layout == "hashed":
-            arena = _hashed_arena(dim, channels, dtype, pool_blocks, budget)
-        else:
-            arena = Arena(dim, needed, channels, dtype, SLOTS_PER_ARENA if layout == "sparse" else 1, layout)
-            _arenas.append(arena)
+        if grid_type.sized_ahead and at_least is not None:  # build for the common size, so later maps fit too
+            needed = grid_shape(np.maximum(needed, at_least), grid_type.span(dim, leaf))
+        arena = grid_type.new_arena(dim, needed, channels, dtype, pool_blocks, budget)
     settle_clears(arena)
     return grid_type(arena=arena, slot=arena.free_slots.pop(), key_lo=np.asarray(key_lo, dtype=np.int32),
                      voxels=voxels, budget=budget)
+
+
+def new_arena(grid_type, dim: int, shape: tuple, channels: int, dtype, slots: int) -> Arena:
+    """A new arena of `slots` slots of this shape, in the pool of arenas."""
+    arena = Arena(grid_type, dim, shape, channels, dtype, slots)
+    _arenas.append(arena)
+    return arena
 
 
 def release_grid(grid: Grid, cleared: bool = False) -> None:
@@ -476,5 +501,5 @@ def settle_clears(arena: Arena) -> None:
 
 
 def trees_built() -> int:
-    """Number of sparse (pointer) trees this process has built."""
+    """Number of pointer trees this process has built."""
     return _trees_built

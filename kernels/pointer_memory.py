@@ -78,13 +78,13 @@ def growth_bytes(arena, new_blocks: int) -> int:
 
 def held_bytes(arenas) -> int:
     """What the pointer trees of this process hold: the live arenas' and the destroyed ones'."""
-    return _retired_bytes + sum(arena_bytes(a) for a in arenas if a.tree is not None and a.layout == "sparse")
+    return _retired_bytes + sum(arena_bytes(a) for a in arenas if a.tree is not None and a.pointer_levels)
 
 
 def retire(arena) -> None:
     """Record what a pointer arena about to be destroyed keeps holding (Taichi never returns it)."""
     global _retired_bytes
-    if arena.layout == "sparse" and arena.tree is not None and applies():
+    if arena.pointer_levels and arena.tree is not None and applies():
         _retired_bytes += arena_bytes(arena)
 
 
@@ -102,19 +102,25 @@ class PointerMemoryError(ValueError):
                 f"{self.limit / 2 ** 30:.2f} GiB")
 
 
+def _held_and_growth(arena, arenas, new_blocks: int) -> tuple:
+    """(bytes the pointer trees hold, bytes activating new_blocks leaf blocks of arena could add)."""
+    return held_bytes(arenas), growth_bytes(arena, new_blocks)
+
+
 def fits(arena, arenas, new_blocks: int, limit: int = POINTER_BYTES_LIMIT) -> bool:
     """Whether activating new_blocks leaf blocks of arena keeps the pointer trees within `limit`."""
-    return not applies() or held_bytes(arenas) + growth_bytes(arena, new_blocks) <= limit
+    return not applies() or sum(_held_and_growth(arena, arenas, new_blocks)) <= limit
 
 
 def check_growth(arena, arenas, new_blocks: int, limit: int = POINTER_BYTES_LIMIT) -> None:
     """Raise PointerMemoryError when activating new_blocks leaf blocks of arena could pass `limit`."""
-    if fits(arena, arenas, new_blocks, limit):
+    if not applies():
         return
-    held = held_bytes(arenas)
-    need = growth_bytes(arena, new_blocks)
+    held, need = _held_and_growth(arena, arenas, new_blocks)
+    if held + need <= limit:
+        return
     raise PointerMemoryError(
-        f"the sparse layout would need up to {new_blocks} more blocks of {arena.leaf_block_bytes} bytes "
+        f"the pointer layout would need up to {new_blocks} more blocks of {arena.leaf_block_bytes} bytes "
         f"({need / 2 ** 30:.2f} GiB) beside the {held / 2 ** 30:.2f} GiB its pointer trees hold, over "
         f"{limit / 2 ** 30:.2f} GiB: Taichi 1.7.4's pointer memory crashes near 2 GiB in a process "
         f"whatever the machine has. Use the hashed layout (--layout hashed, up to TIBKI_DENSE_BYTES), a "

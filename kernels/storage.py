@@ -1,6 +1,6 @@
-"""The storage layouts of a map's counts, as three types behind one protocol, chosen by make_grid.
+"""The storage layouts of a map's counts, as three types behind one protocol, named in LAYOUTS.
 
-- PointerGrid ("sparse"): pointer SNodes over leaf blocks (CPU, CUDA); only touched blocks exist.
+- PointerGrid ("pointer"): pointer SNodes over leaf blocks (CPU, CUDA); only touched blocks exist.
 - DenseWindow ("dense"): dense leaf blocks over a bounded window (any backend).
 - HashedPool ("hashed"): leaf blocks in a pool behind a host-built hash table (backends without
   pointer SNodes: Vulkan, Metal, OpenGL); unbounded like the pointer grid.
@@ -10,21 +10,35 @@ reserve(blocks_of, may_grow, budget) storage for the blocks a scatter will touch
 active_blocks(); compact(field_key_lo, priors, rule) the observed voxels' keys, counts and posterior
 tables; clear(); address (how kernels locate voxels, kernels/address.py); describe() the layout
 for stats; indexed_by_key (whether `field` is indexed by voxel key); downsamples_on_host (whether
-scans are down-sampled in numpy: the scratch-grid passes need pointer SNodes).
+scans are down-sampled in numpy: the scratch-grid passes need pointer SNodes). How a layout builds its
+arenas is said by the class attributes and class methods of kernels/grid.Grid (pointer_levels,
+block_table, sized_ahead, span, check_request, slot_serves, new_arena), which each type sets here.
+
+A new layout is a Grid subclass here with those and the protocol above, and a line in LAYOUTS.
 """
 import numpy as np
 
 from . import extract, pointer_memory
-from .grid import (DEFAULT_BUDGET, Grid, GridBudget, PoolFullError, _arenas, _hashed_arena, acquire_grid,
-                   check_pool_budget, copy_blocks, deactivate_levels, quiet_taichi_log, zero_blocks)
+from .grid import (DEFAULT_BUDGET, MAX_POOL_VOXELS, SLOTS_PER_ARENA, Grid, GridBudget, PoolFullError, _arenas,
+                   _hashed_arena, acquire_grid, check_pool_budget, copy_blocks, deactivate_levels, leaf_block,
+                   pointer_branching, pointer_snodes_supported, quiet_taichi_log, zero_blocks)
+from .keys import BITS
 
 
 class PointerGrid(Grid):
     """Pointer SNodes over dense leaf blocks: blocks exist where mass went."""
 
-    layout = "sparse"
+    layout = "pointer"
+    pointer_levels = True
+    sized_ahead = True
+    slots_per_arena = SLOTS_PER_ARENA
     indexed_by_key = True
     downsamples_on_host = False
+
+    @classmethod
+    def span(cls, dim: int, leaf: int) -> int:
+        """A top-level pointer cell: grids of every slot line up with the top array."""
+        return leaf * int(np.prod(pointer_branching(dim, leaf)))
 
     def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None, bound_of=None) -> None:
         """A pointer grid activates blocks as kernels write them; this only checks that Taichi's pointer
@@ -162,6 +176,20 @@ class DenseWindow(_NumberedBlocks):
     layout = "dense"
     indexed_by_key = True
 
+    @classmethod
+    def check_request(cls, dim: int, shape: tuple, channels: int, budget: GridBudget) -> None:
+        """A window is allocated whole: refuse one over budget.dense_bytes (or over int32 row numbers)."""
+        size = float(np.prod(shape, dtype=np.float64)) * max(channels, 1) * 4
+        if size > budget.dense_bytes or np.prod(shape, dtype=np.float64) > MAX_POOL_VOXELS:
+            raise ValueError(f"a dense grid of {list(shape)} voxels × {max(channels, 1)} values needs "
+                             f"{size / 2 ** 30:.1f} GiB, over the dense budget of {budget.dense_bytes / 2 ** 30:.1f} "
+                             f"GiB: give the map a smaller extent (MapConfig.extent)")
+
+    @classmethod
+    def slot_serves(cls, arena, shape: tuple, pool_blocks: int) -> bool:
+        """A window serves exactly its size."""
+        return tuple(shape) == arena.slot_shape
+
     def reserve(self, blocks_of, may_grow: bool = True, budget: GridBudget = None, bound_of=None) -> None:
         """Nothing to do: every block of the window exists."""
 
@@ -170,7 +198,25 @@ class HashedPool(_NumberedBlocks):
     """Leaf blocks in a pool, found through a hash table the host builds before each scatter."""
 
     layout = "hashed"
+    block_table = True
     indexed_by_key = False  # its field is the pool: read it through the address (a map's view)
+
+    @classmethod
+    def check_request(cls, dim: int, shape: tuple, channels: int, budget: GridBudget) -> None:
+        """Block keys are packed in BITS[dim] bits an axis (kernels/keys.py)."""
+        if max(shape) // leaf_block(dim, channels) >= 2 ** BITS[dim]:
+            raise ValueError(f"a hashed grid of {list(shape)} voxels has over 2^{BITS[dim]} blocks along an "
+                             f"axis: give the map a smaller extent or a coarser resolution")
+
+    @classmethod
+    def slot_serves(cls, arena, shape: tuple, pool_blocks: int) -> bool:
+        """A pool of any capacity serves any extent; a larger first pool may be asked for."""
+        return arena.table.capacity >= pool_blocks
+
+    @classmethod
+    def new_arena(cls, dim: int, shape: tuple, channels: int, dtype, pool_blocks: int, budget: GridBudget):
+        """A one-slot arena whose pool holds at least pool_blocks blocks."""
+        return _hashed_arena(cls, dim, channels, dtype, pool_blocks, budget)
 
     def blocks_in_use(self) -> int:
         """Blocks with pool slots."""
@@ -201,7 +247,7 @@ class HashedPool(_NumberedBlocks):
             raise PoolFullError(needed, table.capacity)
         if needed > table.capacity:
             old = self.arena
-            self.arena = _hashed_arena(self.dim, self.channels, old.dtype, needed, budget, old.table.capacity)
+            self.arena = _hashed_arena(type(self), self.dim, self.channels, old.dtype, needed, budget, old.table.capacity)
             copy_blocks(old.field, self.arena.field, old.table.used, self.leaf, self.channels)
             self.arena.free_slots.pop()
             self.arena.table.assign(np.concatenate([old.table.blocks, new]))
@@ -216,16 +262,28 @@ class HashedPool(_NumberedBlocks):
         self.arena.table.reset()
 
 
-GRID_TYPES = {grid_type.layout: grid_type for grid_type in (PointerGrid, DenseWindow, HashedPool)}
+LAYOUTS = {grid_type.layout: grid_type for grid_type in (PointerGrid, DenseWindow, HashedPool)}
 
 
-def make_grid(layout: str, dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
+def layout_named(name: str):
+    """The grid type of a layout name (a key of LAYOUTS)."""
+    if name not in LAYOUTS:
+        raise ValueError(f"unknown storage layout {name!r}; choose one of {sorted(LAYOUTS)}")
+    return LAYOUTS[name]
+
+
+def default_layout():
+    """The layout a map gets with layout "auto": pointer SNodes where the backend has them, else the hashed pool."""
+    return PointerGrid if pointer_snodes_supported() else HashedPool
+
+
+def make_grid(grid_type, dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
               at_least=None, pool_blocks: int = 0, budget: GridBudget = DEFAULT_BUDGET) -> Grid:
-    """An empty grid of the layout ("sparse", "dense" or "hashed"); see grid.acquire_grid for the rest."""
-    if layout not in GRID_TYPES:
-        raise ValueError(f"unknown storage layout {layout!r}; choose one of {sorted(GRID_TYPES)}")
-    return acquire_grid(GRID_TYPES[layout], dim, extent_voxels, key_lo, channels, dtype, round_up=round_up,
-                        at_least=at_least, layout=layout, pool_blocks=pool_blocks, budget=budget)
+    """An empty grid of a layout (a type of LAYOUTS, or its name); see grid.acquire_grid for the rest."""
+    if isinstance(grid_type, str):
+        grid_type = layout_named(grid_type)
+    return acquire_grid(grid_type, dim, extent_voxels, key_lo, channels, dtype, round_up=round_up,
+                        at_least=at_least, pool_blocks=pool_blocks, budget=budget)
 
 
 def _tables(count: int, dim: int, channels: int, priors, rule) -> tuple:

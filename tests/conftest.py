@@ -101,4 +101,4 @@ def pytest_terminal_summary(terminalreporter):
         return
 
     kinds = ", ".join(f"{a.layout} {a.dim}-D×{a.channels} {a.dtype} {a.slot_shape}" for a in _arenas)
-    terminalreporter.write_line(f"tibki sparse trees built in this session: {trees_built()}; arenas alive: {kinds}")
+    terminalreporter.write_line(f"tibki pointer trees built in this session: {trees_built()}; arenas alive: {kinds}")

@@ -26,7 +26,7 @@ def sparse_maps():
     out = {}
     for num_class in (2, 5):
         m = tibki.BKIMap(tibki.MapConfig(extent=[40.0, 40.0, 12.8], max_range=30.0, num_class=num_class,
-                                         layout="sparse"))
+                                         layout="pointer"))
         try:
             for scan in scans:
                 labels = None if num_class == 2 else np.minimum(scan.labels, 4)

@@ -50,11 +50,11 @@ def test_bench_layout_tiny(tmp_path, taichi_runtime):
     from tibki.runtime import pointer_snodes_supported
 
     result = run_script("bench_layout", tmp_path, "--arch", taichi_runtime)
-    sparse = pointer_snodes_supported()  # the leaf study and the sparse layout need pointer SNodes
+    sparse = pointer_snodes_supported()  # the leaf study and the pointer layout need pointer SNodes
     assert [r["leaf"] for r in result["leaf"]] == ([4, 8] if sparse else [])
     assert all(r["training_points_per_s"] > 0 for r in result["leaf"])
     layouts = {r["layout"]: r for r in result["layouts"]}
-    assert set(layouts) == {"hashed", "dense"} | ({"sparse"} if sparse else set())
+    assert set(layouts) == {"hashed", "dense"} | ({"pointer"} if sparse else set())
     assert len({r["observed_voxels"] for r in layouts.values()}) == 1  # the same map in every layout
 
 

@@ -21,7 +21,7 @@ binned_cases = load_script("tests/scripts", "binned_cases")
 pytestmark = pytest.mark.skipif("config.getoption('--arch') != 'cpu'", reason="the binned scatter runs on the CPU")
 
 
-@pytest.mark.parametrize("layout", ["sparse", "hashed", "dense"])
+@pytest.mark.parametrize("layout", ["pointer", "hashed", "dense"])
 def test_binned_maps_equal_scatter_ball_maps(request, layout):
     """2-D and 3-D, K = 2 and 20, balls of 1, 2.5 and 4 voxels, points on faces and at the map's edge: the
     same voxels, counts within float32 rounding. In a child process (tests/scripts/binned_cases.py)."""

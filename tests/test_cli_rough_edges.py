@@ -178,4 +178,4 @@ def test_the_terminal_summary_hook_survives_a_tibki_without_kernels(monkeypatch)
     assert lines == []
     monkeypatch.undo()
     conftest.pytest_terminal_summary(Reporter())
-    assert len(lines) == 1 and lines[0].startswith("tibki sparse trees built")
+    assert len(lines) == 1 and lines[0].startswith("tibki pointer trees built")

@@ -71,3 +71,16 @@ def test_ell_below_the_resolution_is_refused_with_the_reason():
     with pytest.raises(ConfigError, match=r"'ell' \(0.05\) is below 'resolution' \(0.1\).*nearly empty"):
         MapConfig(resolution=0.1, ell=0.05)
     assert MapConfig(resolution=0.1, ell=0.05, kernel="counting").ell == 0.05  # the counting model has no ℓ
+
+
+def test_layout_names_are_the_storage_types_and_the_former_name_is_read():
+    """MapConfig's layouts are kernels/storage.py's registry (and "auto"); "sparse", the pointer layout's
+    former name (also a kernel's), is read as "pointer"."""
+    from tibki.kernels.storage import LAYOUTS, PointerGrid
+
+    from tibki.config import LAYOUTS as CONFIG_LAYOUTS
+    assert set(CONFIG_LAYOUTS) == set(LAYOUTS) | {"auto"}
+    assert all(grid_type.layout == name for name, grid_type in LAYOUTS.items())
+    assert MapConfig(layout="sparse").layout == "pointer" and LAYOUTS["pointer"] is PointerGrid
+    with pytest.raises(ConfigError, match="layout"):
+        MapConfig(layout="octree")

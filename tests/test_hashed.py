@@ -111,10 +111,10 @@ def test_unbounded_extent_far_from_the_origin(make_map, rng):
 
 def test_hashed_maps_equal_sparse_maps(make_map, rng):
     if not pointer_snodes_supported():
-        pytest.skip("compares with the sparse layout, which needs pointer SNodes")
+        pytest.skip("compares with the pointer layout, which needs pointer SNodes")
     for num_class, kernel in ((2, "sparse"), (5, "sparse"), (5, "counting")):
         maps = [make_map(MapConfig(layout=layout, num_class=num_class, kernel=kernel, dim=2))
-                for layout in ("sparse", "hashed")]
+                for layout in ("pointer", "hashed")]
         for _ in range(3):
             points = (rng.random((2000, 2)) * 20.0 - 10.0).astype(np.float32)
             labels = rng.integers(1, num_class, len(points))

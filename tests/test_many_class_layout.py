@@ -37,7 +37,7 @@ def test_k20_map_of_a_lidar_scan_is_within_4k_plus_16_bytes_per_voxel(make_map):
         pytest.skip("the memory target is the pointer layout's; this backend has no pointer SNodes")
     origin = np.array([0.0, 0.0, 1.5])
     points, _ = synthetic_scan(origin=origin)
-    m = make_map(MapConfig(num_class=K, resolution=0.3, ell=0.3, sf2=10.0, max_range=30.0, layout="sparse"))
+    m = make_map(MapConfig(num_class=K, resolution=0.3, ell=0.3, sf2=10.0, max_range=30.0, layout="pointer"))
     m.insert_scan(points, origin=origin, labels=np.arange(len(points)) % (K - 1) + 1)
     stats = m.stats()
     assert stats["observed_voxels"] > 50_000 and stats["leaf_block"] == 2

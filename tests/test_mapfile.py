@@ -199,11 +199,11 @@ def test_rows_out_of_block_major_order_are_sorted_and_a_repeated_key_is_caught(f
         mapfile.read_map_file(bad)
 
 
-@pytest.mark.parametrize("layout", ["sparse", "hashed", "dense"])
+@pytest.mark.parametrize("layout", ["pointer", "hashed", "dense"])
 def test_every_layout_extracts_in_block_major_order_and_files_keep_it(make_map, rng, layout, tmp_path):
     from tibki.runtime import pointer_snodes_supported
 
-    if layout == "sparse" and not pointer_snodes_supported():
+    if layout == "pointer" and not pointer_snodes_supported():
         pytest.skip("no pointer SNodes on this arch")
     m = make_map(MapConfig(num_class=3, layout=layout, extent=[4.0, 4.0, 4.0], map_center=[1.0, 1.0, 1.0]))
     m.insert_training((rng.random((300, 3)) * 2).astype(np.float32), rng.integers(0, 3, 300))
@@ -216,11 +216,11 @@ def test_every_layout_extracts_in_block_major_order_and_files_keep_it(make_map, 
         np.testing.assert_array_equal(data["keys"], keys)
 
 
-@pytest.mark.parametrize("layout", ["sparse", "hashed", "dense"])
+@pytest.mark.parametrize("layout", ["pointer", "hashed", "dense"])
 def test_extract_counts_is_extract_without_the_posterior(make_map, rng, layout):
     from tibki.runtime import pointer_snodes_supported
 
-    if layout == "sparse" and not pointer_snodes_supported():
+    if layout == "pointer" and not pointer_snodes_supported():
         pytest.skip("no pointer SNodes on this arch")
     m = make_map(MapConfig(num_class=3, layout=layout, extent=[4.0, 4.0, 4.0], map_center=[1.0, 1.0, 1.0]))
     m.insert_training((rng.random((300, 3)) * 2).astype(np.float32), rng.integers(0, 3, 300))

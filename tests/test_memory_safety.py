@@ -1,7 +1,7 @@
 """Inputs that once corrupted the heap (issue 23), and the checks that keep kernels in bounds.
 
 Long-range beams, points on cell faces, origins on and off cell boundaries, K = 2, 4, 20, 2-D and 3-D:
-the sparse layout (scratch-grid down-sampling in kernels) against the hashed one (the numpy twin), and
+the pointer layout (scratch-grid down-sampling in kernels) against the hashed one (the numpy twin), and
 the map against the float64 oracle where the size allows. Run them bounds-checked too:
 `pytest --taichi-debug tests/test_memory_safety.py`.
 """
@@ -31,7 +31,7 @@ SCRIPT = Path(__file__).parent / "scripts" / "memory_cases.py"
 @pytest.mark.parametrize("group", ["occupancy", "labelled"])
 def test_layouts_agree_on_inputs_that_corrupted_the_heap(request, group):
     """Long random beams (26.5, 60, 80 m), points on cell faces from origins on and off boundaries, a
-    64-beam scan to 120 m, labelled 2-D and 3-D scans with K = 2, 4, 20: the sparse layout (kernel
+    64-beam scan to 120 m, labelled 2-D and 3-D scans with K = 2, 4, 20: the pointer layout (kernel
     down-sampling) builds the same training set and counts as the hashed one (numpy down-sampling).
     In a child process each (tests/scripts/memory_cases.py says why)."""
     debug = ["--debug"] if request.config.getoption("--taichi-debug") else []
@@ -65,7 +65,7 @@ def test_a_slot_that_was_not_marked_is_counted_and_not_written(make_map):
     """ACCUMULATE on cells MARK never numbered: every point is reported bad, nothing is written."""
     from tibki.kernels import downsample
 
-    m = make_map(MapConfig(layout="sparse"))
+    m = make_map(MapConfig(layout="pointer"))
     builder = m._builder
     points = np.array([[1.03, 2.07, 0.5], [4.2, -3.3, 0.1]], np.float32)
     builder._cover(np.zeros(3, np.float32), points)
@@ -88,7 +88,7 @@ def test_a_map_that_outgrows_pointer_memory_moves_to_the_hashed_layout(make_map,
     reference = make_map(MapConfig(layout="hashed"))
     for part in (points[:100], points[100:]):
         reference.insert_scan(part, origin=(0.0, 0.0, 0.0))
-    m = make_map(MapConfig(layout="sparse"))
+    m = make_map(MapConfig(layout="pointer"))
     m.insert_scan(points[:100], origin=(0.0, 0.0, 0.0))
     monkeypatch.setenv("TIBKI_POINTER_BYTES", str(pointer_memory.held_bytes(_arenas) - 1))  # full: no growth fits
     with pytest.warns(InputWarning, match="outgrows Taichi's pointer memory"):
@@ -104,7 +104,7 @@ def test_pointer_memory_growth_is_refused_over_the_limit(make_map):
     from tibki.kernels import pointer_memory
     from tibki.kernels.grid import _arenas
 
-    m = make_map(MapConfig(layout="sparse"))
+    m = make_map(MapConfig(layout="pointer"))
     m.insert_training([[0.05, 0.05, 0.05]], [1])
     arena = m._grid.arena
     held = pointer_memory.held_bytes(_arenas)
@@ -119,4 +119,4 @@ def test_pointer_memory_growth_is_refused_over_the_limit(make_map):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         m.insert_training([[0.05, 0.05, 0.05]], [1])  # no move, no warning under the default limit
-    assert m.layout == "sparse"
+    assert m.layout == "pointer"

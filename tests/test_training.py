@@ -164,7 +164,7 @@ def scratch_slot_blocks(dim: int = 3) -> int:
     from tibki.kernels import grid as grids
 
     arena = next(a for a in grids._arenas if a.tree is not None and a.channels == 0 and a.dim == dim
-                 and a.layout == "sparse")
+                 and a.layout == "pointer")
     lo = arena.free_slots[-1] * arena.slot_shape[0]
     return int(extract.count_blocks(arena.levels[-1], arena.leaf, lo, lo + arena.slot_shape[0]))
 

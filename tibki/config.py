@@ -14,7 +14,10 @@ import yaml
 from .errors import ConfigError
 
 KERNELS = ("sparse", "counting")
-LAYOUTS = ("auto", "sparse", "hashed", "dense")
+LAYOUTS = ("auto", "pointer", "hashed", "dense")  # kernels/storage.py's LAYOUTS, and "auto"
+# The pointer layout was called "sparse" before 2026-12-18, the sparse kernel's name too; files and
+# scripts that name it so still work.
+FORMER_LAYOUT_NAMES = {"sparse": "pointer"}
 STATE_RULES = ("auto", "thresholds", "largest_alpha")
 FORGET_UNITS = ("scans", "seconds")
 
@@ -55,9 +58,11 @@ class MapConfig:
             at 0.1 m, scaled with the resolution.
         map_center: centre of the extent in metres.
         keep_training: keep the down-sampled training points for continuous queries.
-        layout: "sparse" (pointer SNodes, CPU and CUDA), for backends without pointer SNodes
-            "hashed" (leaf blocks in a pool behind a hash table; unbounded, like sparse) or "dense"
-            (a dense window of `extent`), or "auto": sparse on CPU and CUDA, hashed elsewhere.
+        layout: how the counts are stored (kernels/storage.py): "pointer" (pointer SNodes over leaf
+            blocks, CPU and CUDA), for backends without pointer SNodes "hashed" (leaf blocks in a pool
+            behind a hash table; unbounded, like pointer) or "dense" (a dense window of `extent`), or
+            "auto": pointer on CPU and CUDA, hashed elsewhere. "sparse" is read as "pointer" (its
+            former name).
         pool_blocks: leaf blocks the hashed layout allocates at the start (0: 4096); the pool
             doubles when full, except while a view() of the map exists (its kernels hold the fields).
         spatiotemporal: D-BKI's scene-flow model: every scan brings each point's flow (metres per
@@ -114,6 +119,7 @@ class MapConfig:
     max_mass: float = 0.0
 
     def __post_init__(self) -> None:
+        self.layout = FORMER_LAYOUT_NAMES.get(self.layout, self.layout)
         self.validate()
 
     # --- validation -------------------------------------------------------------

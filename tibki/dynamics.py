@@ -48,7 +48,7 @@ class TemporalModel:
     """What a temporal map keeps between scans: its flow grid (when spatiotemporal), the moving points
     waiting to be propagated, and the time of its last scan."""
 
-    def __init__(self, config, layout: str, n_vox, key_lo, at_least):
+    def __init__(self, config, layout, n_vox, key_lo, at_least):
         self.config = config
         self.dim, self.num_class = config.dim, config.num_class
         self.flow_grid = None

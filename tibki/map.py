@@ -19,8 +19,8 @@ from .kernels.binned_scatter import BinnedScatter
 from .kernels.grid import PoolFullError, release_grid
 from .kernels.pointer_memory import PointerMemoryError
 from .kernels.hashed import blocks_in_box, blocks_touched, unique_blocks
-from .kernels.storage import make_grid
-from .runtime import budget_hint, cpu_threads, grid_budget, pointer_snodes_supported, require_taichi, running_arch
+from .kernels.storage import HashedPool, default_layout, layout_named, make_grid
+from .runtime import budget_hint, cpu_threads, grid_budget, require_taichi, running_arch
 from .scan_input import apply_pose, as_flow, as_labels, as_origin, as_points
 from .training import InternalKernelError, ScanStats, TrainingBuilder, TrainingSet
 from .voxels import Posterior, VoxelTable
@@ -73,14 +73,15 @@ class BKIMap:
             raise ExtentError(f"extent {extent.tolist()} m at resolution {self.resolution} m needs voxel keys "
                               f"beyond int32; use a coarser resolution or a smaller extent")
         default_voxels = np.ceil(np.array(DEFAULT_EXTENT_AT_0_1[self.dim]) / 0.1).astype(np.int64)
-        self.layout = cfg.layout if cfg.layout != "auto" else ("sparse" if pointer_snodes_supported() else "hashed")
+        layout = default_layout() if cfg.layout == "auto" else layout_named(cfg.layout)
         try:
-            self._grid = make_grid(self.layout, self.dim, n_vox, key_lo, self.num_class, ti.f32, at_least=default_voxels,
+            self._grid = make_grid(layout, self.dim, n_vox, key_lo, self.num_class, ti.f32, at_least=default_voxels,
                                    pool_blocks=cfg.pool_blocks, budget=grid_budget())
         except ValueError as exc:
             raise ExtentError(budget_hint(exc)) from None
         except RuntimeError as exc:
             raise RuntimeError(budget_hint(exc)) from None
+        self.layout = self._grid.layout  # its name (kernels/storage.py's LAYOUTS)
         self._key_lo = self._grid.key_lo  # local keys, as the kernels see them
         self._field_key_lo = self._grid.field_key_lo  # what kernels index the shared field with (local keys)
         local_lo = self._key_lo * self.resolution
@@ -97,7 +98,7 @@ class BKIMap:
             from .dynamics import TemporalModel
 
             try:
-                self._temporal = TemporalModel(cfg, self.layout, n_vox, key_lo, default_voxels)
+                self._temporal = TemporalModel(cfg, layout, n_vox, key_lo, default_voxels)
             except ValueError as exc:
                 self._release()
                 raise ExtentError(str(exc)) from None
@@ -369,7 +370,7 @@ class BKIMap:
 
     def _reserve(self, blocks_of, grid=None, bound_of=None) -> None:
         """Storage for the blocks blocks_of(key_lo, leaf) names, before a kernel writes them (the hashed
-        layout gives them pool slots; the sparse one checks that Taichi's pointer memory can take them,
+        layout gives them pool slots; the pointer one checks that Taichi's pointer memory can take them,
         with bound_of(key_lo, leaf) as a cheap upper bound of their number), in the counts grid or the
         grid given."""
         key_lo = self._key_lo.astype(np.int64)
@@ -408,12 +409,12 @@ class BKIMap:
         # a pool for the blocks held and those the scatter needs, so that it need not grow at once
         blocks = max(self.config.pool_blocks, old.active_blocks() + why.blocks)
         try:
-            self._grid = make_grid("hashed", self.dim, old.shape, self._key_lo, self.num_class, ti.f32,
+            self._grid = make_grid(HashedPool, self.dim, old.shape, self._key_lo, self.num_class, ti.f32,
                                    pool_blocks=blocks, budget=grid_budget())
         except ValueError as exc:
             raise ExtentError(budget_hint(exc)) from None
         release_grid(old)
-        self.layout = "hashed"
+        self.layout = self._grid.layout
         self._field_key_lo = self._grid.field_key_lo
         if len(keys):
             self._add_rows(keys, counts)

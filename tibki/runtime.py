@@ -40,7 +40,8 @@ def init(arch: str = "cpu", threads: int = 0, **kwargs) -> None:
 def pointer_snodes_supported() -> bool:
     """Whether the initialised backend has pointer SNodes (CPU and CUDA; not Vulkan, Metal, OpenGL)."""
     require_taichi()
-    return ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64, ti.cuda)
+    from .kernels.grid import pointer_snodes_supported as backend_has_pointers
+    return backend_has_pointers()
 
 
 def cpu_threads() -> int:
@@ -58,7 +59,7 @@ def running_arch() -> str:
 
 
 def grid_budget():
-    """The kernels' GridBudget from the environment: TIBKI_MAX_TREES (sparse trees in a process,
+    """The kernels' GridBudget from the environment: TIBKI_MAX_TREES (pointer trees in a process,
     default 12), TIBKI_DENSE_BYTES (bytes of one dense window or hashed pool, default half the physical memory, at least 2 GiB) and
     TIBKI_POINTER_BYTES (Taichi's pointer memory in a process on the CPU, default 1.875 GiB)."""
     from .kernels.grid import DEFAULT_BUDGET, GridBudget

@@ -18,7 +18,7 @@ from .kernels import downsample as ds_kernels
 from .kernels.grid import Grid, release_grid
 from .kernels.hashed import blocks_in_box, unique_blocks
 from .kernels.pointer_memory import PointerMemoryError
-from .kernels.storage import make_grid
+from .kernels.storage import PointerGrid, make_grid
 from .runtime import budget_hint, grid_budget
 
 
@@ -94,11 +94,11 @@ STALE_BLOCKS_KEPT = 256
 
 
 class TrainingBuilder:
-    """Turns scans into training sets; owns a scratch sparse grid at ds_resolution."""
+    """Turns scans into training sets; owns a scratch pointer grid at ds_resolution."""
 
     def __init__(self, config, host_downsampling: bool = False):
         self.config = config
-        # without pointer SNodes (dense layout) cells are reduced in numpy, with the same arithmetic
+        # without pointer SNodes (the map's layout says so) cells are reduced in numpy, with the same arithmetic
         self.host_downsampling = host_downsampling
         self.dim = config.dim
         self.ds = float(config.ds_resolution)
@@ -124,7 +124,7 @@ class TrainingBuilder:
         # Taken from the pool for one build() only, so every map of this geometry shares one tree.
         if self._grid is None:
             try:  # (only device down-sampling uses it: host down-sampling and free samples never do)
-                self._grid = make_grid("sparse", self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True,
+                self._grid = make_grid(PointerGrid, self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True,
                                        budget=grid_budget())
                 self._grid.take_for(self._owner)
             except RuntimeError as exc:

@@ -15,9 +15,9 @@ from tibki import MapConfig
 # (resolution, ℓ): balls of 1, 2.5 and 4 voxels (boxes 2, 5 and 8 wide), and 3.7 (8 wide, not whole)
 BALLS = ((0.2, 0.2), (0.1, 0.25), (0.05, 0.2), (0.1, 0.37))
 ALL = [(dim, num_class, ball) for dim in (2, 3) for num_class in (2, 20) for ball in BALLS[:3]]
-# (dim, K, ball) by layout: the sparse layout every one; the others what their addresses change (the
-# hashed one finds blocks through its table; the dense window is the sparse layout's DIRECT address)
-CASES = {"sparse": ALL + [(2, 2, BALLS[3]), (3, 2, BALLS[3])],
+# (dim, K, ball) by layout: the pointer layout every one; the others what their addresses change (the
+# hashed one finds blocks through its table; the dense window is the pointer layout's DIRECT address)
+CASES = {"pointer": ALL + [(2, 2, BALLS[3]), (3, 2, BALLS[3])],
          "hashed": [case for case in ALL if case[2] == BALLS[1]] + [(3, 2, BALLS[0]), (3, 2, BALLS[2])],
          "dense": [(2, 20, BALLS[2]), (3, 2, BALLS[1])]}
 

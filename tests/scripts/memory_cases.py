@@ -48,7 +48,7 @@ def _beams(rng, n, reach, dim, origin):
 def _both_layouts(make_map, points, origin, labels=None, **cfg):
     """(training set, extracted counts) of the sparse and of the hashed layout."""
     out = []
-    for layout in ("sparse", "hashed"):
+    for layout in ("pointer", "hashed"):
         m = make_map(MapConfig(layout=layout, **cfg))
         training = m.training_from_scan(points, origin=origin, labels=labels, out_of_extent="drop")
         m.insert_training(training.points, training.labels)
