@@ -1,7 +1,7 @@
-"""Passes of the temporal models over a map's voxels, once per scan (tibki.dynamics drives them).
+"""Passes of the temporal models over a map's voxels, once per scan (tibki/models/ drives them).
 
 D-BKI's scene-flow model keeps a second grid beside the counts, of 3K channels per voxel:
-f_k, the flow magnitude of class k; and, filled by scatter.scatter_ball(FLOW_SPEED) within a scan,
+f_k, the flow magnitude of class k; and, filled by scatter_flow_speed within a scan,
 S_k = Σ σf·m(d)·|v| over the scan's moving points of class k near the voxel and n_k their number.
 - predict_by_flow: α_k ← exp(−f_k²)·α_k where f_k > 0 (the prediction step);
 - update_flow: f_k ← γ·v̄_k + (1 − γ)·f_k with v̄_k = S_k / n_k for moving classes, and for the
@@ -12,8 +12,35 @@ All iterate over the blocks of one grid slot (axis-0 index in [lo, hi)), as kern
 import taichi as ti
 
 from .extract import _block_voxel, _in_slot
+from .address import deposit_near
 from .posterior import channel_index
-from .scatter import Keys
+from .scatter import Keys, ball_scatter
+
+
+@ti.func
+def matern32_unit(r):
+    """Matérn-3/2 correlation (1 + √3·r)·exp(−√3·r) at r = distance / length scale."""
+    q = 1.7320508075688772 * r
+    return (1.0 + q) * ti.exp(-q)
+
+
+@ti.func
+def deposit_flow_speed(counts: ti.template(), address: ti.template(), near, lo, I, c, d2, inv_ell,
+                       params: ti.template(), speed):
+    """D-BKI's flow smoothing at one voxel of a flow grid (3K channels): σf·m(d)·|v| to S_c (channel K + c)
+    and 1 to n_c (2K + c); with free space moving, a moving point also depletes free space (S_0, n_0).
+    params: (σf, 1 / flow ℓ in voxels, K, free space moving)."""
+    num_class = ti.cast(params[2], ti.i32)
+    w = params[0] * matern32_unit(ti.sqrt(d2) * params[1]) * speed
+    deposit_near(counts, address, near, lo, I, num_class + c, w)
+    deposit_near(counts, address, near, lo, I, 2 * num_class + c, 1.0)
+    if params[3] > 0.0 and c != 0:  # free space is depleted by every moving point
+        deposit_near(counts, address, near, lo, I, num_class, w)
+        deposit_near(counts, address, near, lo, I, 2 * num_class, 1.0)
+
+
+# scatter_flow_speed(flow field, address, points, labels, speeds, key_lo, inv_res, reach in voxels, params)
+scatter_flow_speed = ball_scatter(deposit_flow_speed, reads_values=True)
 
 
 @ti.kernel

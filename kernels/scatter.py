@@ -6,6 +6,7 @@ adds its mass with one atomic per voxel. Per-point set-up runs in f64 so that th
 distance arithmetic, done in voxel units relative to the point's own voxel, keeps
 f32 precision far from the origin.
 """
+import numpy as np
 import taichi as ti
 
 from .address import deposit, deposit_near
@@ -36,84 +37,76 @@ def _ball_corner(x, y, z, dim: ti.template()):
     return ti.Vector([x, y, z][:dim])
 
 
-# What a ball scatter adds at each voxel within its radius of a point (scatter_ball's mode).
-SPARSE_MASS = 0  # σ0·k(d) to channel label: the BKI update
-FLOW_SPEED = 1  # D-BKI's flow smoothing: σf·m(d)·|v| and a count of 1 (kernels/dynamics.py reads the channels)
-
-
 @ti.func
-def matern32_unit(r):
-    """Matérn-3/2 correlation (1 + √3·r)·exp(−√3·r) at r = distance / length scale."""
-    q = 1.7320508075688772 * r
-    return (1.0 + q) * ti.exp(-q)
+def deposit_sparse_mass(counts: ti.template(), address: ti.template(), near, lo, I, c, d2, inv_ell,
+                        params: ti.template(), value):
+    """The BKI update: σ0·k(d) to channel c (params: (σ0,); the radius is ℓ; value unused)."""
+    w = params[0] * sparse_kernel_unit(1.0 - ti.sqrt(d2) * inv_ell)
+    if w > 0.0:
+        deposit_near(counts, address, near, lo, I, c, w)
 
 
-@ti.func
-def _deposit_ball(counts: ti.template(), address: ti.template(), near, lo, I, c, d2, inv_ell, params: ti.template(),
-                  speed, mode: ti.template()):
-    """What one point adds to the voxel at grid index I, at squared distance d2 (voxel units)."""
-    if ti.static(mode == SPARSE_MASS):  # params: (σ0,)
-        w = params[0] * sparse_kernel_unit(1.0 - ti.sqrt(d2) * inv_ell)
-        if w > 0.0:
-            deposit_near(counts, address, near, lo, I, c, w)
-    else:  # params: (σf, 1 / flow ℓ in voxels, K, free space moving)
-        num_class = ti.cast(params[2], ti.i32)
-        w = params[0] * matern32_unit(ti.sqrt(d2) * params[1]) * speed
-        deposit_near(counts, address, near, lo, I, num_class + c, w)
-        deposit_near(counts, address, near, lo, I, 2 * num_class + c, 1.0)
-        if params[3] > 0.0 and c != 0:  # free space is depleted by every moving point
-            deposit_near(counts, address, near, lo, I, num_class, w)
-            deposit_near(counts, address, near, lo, I, 2 * num_class, 1.0)
+def ball_scatter(deposit, reads_values: bool = False):
+    """A kernel that, for every voxel whose centre lies within radius_vox voxels of points[n], calls
+    deposit(counts, address, near, lo, I, labels[n], d², 1 / radius_vox, params, values[n]): what is
+    added there is the deposit function's (deposit_sparse_mass: the BKI update; a map model brings
+    its own, e.g. kernels/dynamics.deposit_flow_speed). address locates a voxel's counts
+    (kernels/address.py); values (one per point, or a stand-in of one when the deposit reads none)
+    and params mean what the deposit function says; reads_values: whether the deposit reads values[n].
 
-
-@ti.kernel
-def scatter_ball(counts: ti.template(), address: ti.template(), points: Points, labels: Labels,
-                 speeds: ti.types.ndarray(dtype=ti.f32, ndim=1), key_lo: Keys, inv_res: ti.f64, radius_vox: ti.f32,
-                 params: ti.types.ndarray(dtype=ti.f32, ndim=1), mode: ti.template()):
-    """For every voxel whose centre is within radius_vox voxels of points[n], add what mode says
-    (SPARSE_MASS: σ0·k(d) to channel labels[n], the radius being ℓ; FLOW_SPEED: see _deposit_ball).
-
-    address locates a voxel's counts (kernels/address.py); speeds are read by FLOW_SPEED only.
+    Arguments: (counts field, address, points (N, dim) f32, labels (N,) i32, values f32, key_lo (dim,)
+    i32, inv_res f64, radius_vox f32, params f32 ndarray).
     """
-    dim = ti.static(len(counts.shape) - 1)
-    ell2 = radius_vox * radius_vox
-    inv_ell = 1.0 / radius_vox
-    for n in range(points.shape[0]):
-        c = labels[n]
-        speed = speeds[n] if ti.static(mode == FLOW_SPEED) else 0.0
-        ix, fx = _cell_and_fraction(points[n, 0], inv_res)
-        iy, fy = _cell_and_fraction(points[n, 1], inv_res)
-        ix -= key_lo[0]
-        iy -= key_lo[1]
-        iz, fz = 0, ti.cast(0.0, ti.f32)
-        if ti.static(dim == 3):
-            iz, fz = _cell_and_fraction(points[n, 2], inv_res)
-            iz -= key_lo[2]
-        x0, x1 = _row_range(fx, radius_vox)
-        lo = _ball_corner(ix + x0, iy + _row_range(fy, radius_vox)[0], iz + _row_range(fz, radius_vox)[0], dim)
-        near = address.near(lo)
-        for oi in range(x0, x1 + 1):
-            dx = oi + 0.5 - fx
-            ry2 = ell2 - dx * dx
-            if ry2 > 0.0:
-                y0, y1 = _row_range(fy, ti.sqrt(ry2))
-                for oj in range(y0, y1 + 1):
-                    dy = oj + 0.5 - fy
-                    if ti.static(dim == 2):
-                        d2 = dx * dx + dy * dy
-                        if d2 < ell2:
-                            _deposit_ball(counts, address, near, lo, ti.Vector([ix + oi, iy + oj]), c, d2, inv_ell,
-                                          params, speed, mode)
-                    else:
-                        rz2 = ry2 - dy * dy
-                        if rz2 > 0.0:
-                            z0, z1 = _row_range(fz, ti.sqrt(rz2))
-                            for ok in range(z0, z1 + 1):
-                                dz = ok + 0.5 - fz
-                                d2 = dx * dx + dy * dy + dz * dz
-                                if d2 < ell2:
-                                    _deposit_ball(counts, address, near, lo, ti.Vector([ix + oi, iy + oj, iz + ok]),
-                                                  c, d2, inv_ell, params, speed, mode)
+    @ti.kernel
+    def scatter(counts: ti.template(), address: ti.template(), points: Points, labels: Labels,
+                values: ti.types.ndarray(dtype=ti.f32, ndim=1), key_lo: Keys, inv_res: ti.f64, radius_vox: ti.f32,
+                params: ti.types.ndarray(dtype=ti.f32, ndim=1)):
+        dim = ti.static(len(counts.shape) - 1)
+        ell2 = radius_vox * radius_vox
+        inv_ell = 1.0 / radius_vox
+        for n in range(points.shape[0]):
+            c = labels[n]
+            value = values[n] if ti.static(reads_values) else 0.0
+            ix, fx = _cell_and_fraction(points[n, 0], inv_res)
+            iy, fy = _cell_and_fraction(points[n, 1], inv_res)
+            ix -= key_lo[0]
+            iy -= key_lo[1]
+            iz, fz = 0, ti.cast(0.0, ti.f32)
+            if ti.static(dim == 3):
+                iz, fz = _cell_and_fraction(points[n, 2], inv_res)
+                iz -= key_lo[2]
+            x0, x1 = _row_range(fx, radius_vox)
+            lo = _ball_corner(ix + x0, iy + _row_range(fy, radius_vox)[0], iz + _row_range(fz, radius_vox)[0], dim)
+            near = address.near(lo)
+            for oi in range(x0, x1 + 1):
+                dx = oi + 0.5 - fx
+                ry2 = ell2 - dx * dx
+                if ry2 > 0.0:
+                    y0, y1 = _row_range(fy, ti.sqrt(ry2))
+                    for oj in range(y0, y1 + 1):
+                        dy = oj + 0.5 - fy
+                        if ti.static(dim == 2):
+                            d2 = dx * dx + dy * dy
+                            if d2 < ell2:
+                                deposit(counts, address, near, lo, ti.Vector([ix + oi, iy + oj]), c, d2, inv_ell,
+                                        params, value)
+                        else:
+                            rz2 = ry2 - dy * dy
+                            if rz2 > 0.0:
+                                z0, z1 = _row_range(fz, ti.sqrt(rz2))
+                                for ok in range(z0, z1 + 1):
+                                    dz = ok + 0.5 - fz
+                                    d2 = dx * dx + dy * dy + dz * dz
+                                    if d2 < ell2:
+                                        deposit(counts, address, near, lo, ti.Vector([ix + oi, iy + oj, iz + ok]),
+                                                c, d2, inv_ell, params, value)
+
+    return scatter
+
+
+# scatter_ball(counts, address, points, labels, NO_VALUES, key_lo, inv_res, ℓ in voxels, [σ0]): the BKI update
+scatter_ball = ball_scatter(deposit_sparse_mass)
+NO_VALUES = np.zeros(1, np.float32)  # the values of a deposit that reads none
 
 
 @ti.kernel

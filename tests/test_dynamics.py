@@ -10,7 +10,7 @@ import pytest
 
 from conftest import assert_counts_close
 from tibki import MapConfig
-from tibki.dynamics import TIME_JITTER_S
+from tibki.models import TIME_JITTER_S
 from tibki.errors import ConfigError, InputWarning, ScanError
 from tibki.oracle import OracleTemporalMap, matern32_np
 from tibki.readers import KittiSequence
@@ -165,7 +165,7 @@ def test_a_small_step_back_in_time_forgets_nothing_and_warns_once(make_map, rng)
     m.insert_scan(points, origin=[0, 0, 0], time=13.0)  # one half-life after 10 s, not after 9.8 s
     got = m.extract()
     assert_counts_close(base.keys, base.counts * (3 * 0.5 + 1), got.keys, got.counts, rtol=1e-4, atol=1e-6)
-    assert m._temporal.steps_back == 2
+    assert m._models.clock.steps_back == 2
 
 
 def test_clamping_caps_the_mass_and_keeps_proportions(make_map, rng):

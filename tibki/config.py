@@ -67,7 +67,7 @@ class MapConfig:
             doubles when full, except while a view() of the map exists (its kernels hold the fields).
         spatiotemporal: D-BKI's scene-flow model: every scan brings each point's flow (metres per
             scan interval); each voxel keeps a flow magnitude f_k per class, its α_k decay by
-            exp(−f_k²) before each scan (see tibki/dynamics.py).
+            exp(−f_k²) before each scan (see tibki/models/flow.py).
         moving_classes: the dynamic class ids (D-BKI's name); 0 listed means free space is depleted
             too, and the static classes take the moving points' flow so that they are depleted too.
         flow_ell, flow_sf2: length scale (m) and σ0 of the Matérn-3/2 kernel that smooths the speeds

@@ -19,6 +19,7 @@ from . import pipeline
 from .config import MapConfig
 from .errors import TibkiError
 from .extent import dataset_origins, dropped_warning, fit_to_data
+from .models import scan_inputs
 
 
 @dataclass
@@ -204,10 +205,11 @@ FLOW_INPUTS = ("PCD files with fields vx vy vz, or a SemanticKITTI label folder 
 def check_flow(config: MapConfig, reader, dataset, fmt: str) -> None:
     """A spatiotemporal map needs each point's scene flow: refuse, before fusing, a dataset whose reader
     brings none."""
-    if config.spatiotemporal and not getattr(reader, "has_flow", False):
+    inputs = scan_inputs(config)
+    if "flow" in inputs and not getattr(reader, "has_flow", False):
         raise TibkiError(f"'{dataset}' ({fmt}) carries no scene flow, which a spatiotemporal map needs for every "
                          f"point; flow comes from {FLOW_INPUTS}")
-    if config.forget_half_life > 0 and config.forget_unit == "seconds" and not reader.has_timestamps:
+    if "time" in inputs and not reader.has_timestamps:
         raise TibkiError(f"'{dataset}' ({fmt}) has no scan times in seconds, which forgetting per second needs "
                          f"(--forget-unit seconds); use --forget-unit scans, or data with times (CARMEN logs, bags, "
                          f"scan folders with a TUM poses file)")

@@ -20,13 +20,13 @@ from .kernels.grid import PoolFullError, release_grid
 from .kernels.pointer_memory import PointerMemoryError
 from .kernels.hashed import blocks_in_box, blocks_touched, unique_blocks
 from .kernels.storage import HashedPool, default_layout, layout_named, make_grid
+from .models import MapModels
 from .runtime import budget_hint, cpu_threads, grid_budget, require_taichi, running_arch
 from .scan_input import apply_pose, as_flow, as_labels, as_origin, as_points
 from .training import InternalKernelError, ScanStats, TrainingBuilder, TrainingSet
 from .voxels import Posterior, VoxelTable
 
 OUT_OF_EXTENT = ("raise", "drop")
-NO_SPEEDS = np.zeros(1, np.float32)  # scatter_ball's speeds, read only by its flow mode
 # The map origin is map_center rounded to a whole number of this many voxels per axis: grid keys
 # stay integral, and down-sampling cells stay aligned with the world's wherever ds_resolution
 # divides this many voxels (as in every original config).
@@ -93,18 +93,16 @@ class BKIMap:
         self._state_rule = np.asarray(cfg.state_rule_vector(), np.float32)
         self._builder = TrainingBuilder(cfg, host_downsampling=self._grid.downsamples_on_host)
         self._binned = BinnedScatter() if running_arch() == "cpu" else None  # the CPU's update (kernels/binned_scatter.py)
-        self._temporal = None
-        if cfg.temporal:
-            from .dynamics import TemporalModel
-
-            try:
-                self._temporal = TemporalModel(cfg, layout, n_vox, key_lo, default_voxels)
-            except ValueError as exc:
-                self._release()
-                raise ExtentError(str(exc)) from None
-            except BaseException:
-                self._release()
-                raise
+        self._models = MapModels.none()
+        self._model_grid_request = (layout, n_vox, key_lo, default_voxels)  # what a model's own grid covers
+        try:
+            self._models = MapModels(self, cfg)  # forgetting, scene flow, clamping: those cfg enables
+        except ValueError as exc:
+            self._release()
+            raise ExtentError(str(exc)) from None
+        except BaseException:
+            self._release()
+            raise
         self._training = []  # kept (points, labels) when config.keep_training
         self._bins = None
         self._views = weakref.WeakSet()  # a hashed pool must not move under their kernels
@@ -123,9 +121,8 @@ class BKIMap:
 
     def _release(self) -> None:
         self._builder.destroy()
-        if getattr(self, "_temporal", None) is not None:
-            self._temporal.destroy()
-            self._temporal = None
+        if getattr(self, "_models", None) is not None:
+            self._models.destroy()
         if self._grid is not None:
             release_grid(self._grid)
             self._grid = None
@@ -209,18 +206,14 @@ class BKIMap:
         self._require_alive()
         training = self.training_from_scan(points, origin=origin, pose=pose, labels=labels,
                                            out_of_extent=out_of_extent, free_beams=free_beams, flow=flow)
-        temporal = self._temporal
-        if temporal is None:
-            self._scatter(training.points, training.labels)
-        else:
-            temporal.predict(self._grid, self._field_key_lo, time)  # checks time before it changes anything
-            pending = temporal.take_pending()
-            points, labels = training.points, training.labels
-            if pending is not None:  # the last scan's moving points where their flow took them
-                points, labels = np.concatenate([points, pending[0]]), np.concatenate([labels, pending[1]])
-            self._scatter(points, labels)
-            temporal.update_flow(training, pending, self._inv_res, self.resolution, self._reserve, self._inside)
-            temporal.clamp(self._grid)
+        models = self._models
+        models.before_scan(time)  # checks time before it changes anything
+        points, labels = training.points, training.labels
+        added = models.added_training()  # e.g. the last scan's moving points where their flow took them
+        if added is not None:
+            points, labels = np.concatenate([points, added[0]]), np.concatenate([labels, added[1]])
+        self._scatter(points, labels)
+        models.after_scatter(training)
         self.scans_inserted += 1
         return training.stats
 
@@ -231,8 +224,8 @@ class BKIMap:
         keys = np.floor(local / self.resolution).astype(np.int64)
         out = np.zeros((len(keys), self.num_class), np.float32)
         inside = np.all((keys >= self._key_lo) & (keys < self._key_lo + np.array(self._grid.shape)), axis=1)
-        if self._temporal is not None and inside.any():
-            out[inside] = self._temporal.flow_at(keys[inside])
+        if inside.any():
+            out[inside] = self._models.voxel_flow(keys[inside], self.num_class)
         return out
 
     def training_from_scan(self, points, origin=None, pose=None, labels=None,
@@ -240,11 +233,11 @@ class BKIMap:
         """The training set insert_scan would fuse, without touching the map."""
         self._require_alive()
         check_out_of_extent(out_of_extent)
-        spatiotemporal = self.config.spatiotemporal
-        if flow is not None and not spatiotemporal:
+        needs_flow = "flow" in self._models.inputs
+        if flow is not None and not needs_flow:
             raise ScanError("flow was given to a map that is not spatiotemporal: create it with "
                             "MapConfig(spatiotemporal=True, moving_classes=[…]) to use scene flow")
-        if flow is None and spatiotemporal and np.size(points) > 0:
+        if flow is None and needs_flow and np.size(points) > 0:
             raise ScanError("a spatiotemporal map needs the scene flow of every point: insert_scan(..., flow=(N, dim))")
         has_free = free_beams is not None and np.size(free_beams) > 0
         free_beams = as_points(free_beams, self.dim, "free_beams") if has_free else None
@@ -329,6 +322,15 @@ class BKIMap:
         return len(points) == 0 or all(points[:, a].min() >= self._inner_lo[a] and
                                        points[:, a].max() <= self._inner_hi[a] for a in range(points.shape[1]))
 
+    def _model_grid(self, channels: int):
+        """A grid of the counts grid's layout and extent with `channels` values per voxel, for a map model."""
+        layout, n_vox, key_lo, at_least = self._model_grid_request
+        try:
+            return make_grid(layout, self.dim, n_vox, key_lo, channels, ti.f32, at_least=at_least,
+                             pool_blocks=self.config.pool_blocks, budget=grid_budget())
+        except (ValueError, RuntimeError) as exc:
+            raise type(exc)(budget_hint(exc)) from None
+
     def _inside(self, points: np.ndarray, reach: float = None) -> np.ndarray:
         """Which local points keep a ball of radius reach (default ℓ) plus a voxel inside the grid."""
         if reach is None:
@@ -350,9 +352,9 @@ class BKIMap:
             scatter_kernels.scatter_counting(grid.field, grid.address, points, labels, self._field_key_lo,
                                              self._inv_res)
         elif not self._scatter_binned(grid, points, labels, radius):
-            scatter_kernels.scatter_ball(grid.field, grid.address, points, labels, NO_SPEEDS, self._field_key_lo,
-                                         self._inv_res, np.float32(radius), np.array([self.config.sf2], np.float32),
-                                         scatter_kernels.SPARSE_MASS)
+            scatter_kernels.scatter_ball(grid.field, grid.address, points, labels, scatter_kernels.NO_VALUES,
+                                         self._field_key_lo, self._inv_res, np.float32(radius),
+                                         np.array([self.config.sf2], np.float32))
         if self.config.keep_training:
             self._training.append((points.copy(), labels.copy()))
             self._bins = None
@@ -392,7 +394,7 @@ class BKIMap:
                               f"MapConfig(pool_blocks=…) of at least {exc.needed}, or drop its views "
                               f"first") from None
         except PointerMemoryError as exc:
-            if grid is None and self._temporal is None and not any(v.alive for v in self._views):
+            if grid is None and not self._models and not any(v.alive for v in self._views):
                 self._move_to_hashed(exc)
                 return self._reserve(lambda lo, leaf: blocks(leaf))
             raise ExtentError(f"{exc} (TIBKI_POINTER_BYTES={grid_budget().pointer_bytes} sets this limit)") from None
@@ -497,7 +499,7 @@ class BKIMap:
         """Add another map's pseudocounts (and kept training points) to this one, exactly."""
         self._require_alive()
         self.compatible_with(other)
-        if self._temporal is not None or other._temporal is not None:
+        if not (self._models.merges and other._models.merges):
             raise ValueError("maps with a temporal model (spatiotemporal, forgetting or clamping) cannot be merged: "
                              "their scans act in order (decay, flow), so partial maps do not add up; fuse the scans "
                              "into one map in time order")
@@ -572,7 +574,7 @@ class BKIMap:
         from .mapfile import save_counts
 
         keys, counts = self.extract_counts()
-        extra = self._temporal.state(self._origin_key) if self._temporal is not None else None
+        extra = self._models.state()
         save_counts(path, self.config, keys, counts, self.scans_inserted, *self.training_points(), progress=progress,
                     extra=extra, row_blocks=(self._grid.leaf, self.field_key_lo), compacted=True)
 
@@ -594,9 +596,9 @@ class BKIMap:
             bki_map.destroy()
             refuse_duplicate_keys(path, keys)
             raise MapFileError(f"'{path}' does not hold the voxels its rows describe")
-        if bki_map._temporal is not None:  # the flow, the points to propagate and the time of the last scan
+        if bki_map._models:  # the flow, the points to propagate and the time of the last scan
             try:
-                bki_map._temporal.restore(arrays, bki_map._origin_key, bki_map._reserve)
+                bki_map._models.restore(arrays)
             except BaseException:
                 bki_map.destroy()
                 raise

@@ -64,7 +64,7 @@ def matern32_np(d, ell: float, sf2: float) -> np.ndarray:
 
 
 class OracleTemporalMap:
-    """D-BKI's scene-flow model, forgetting and clamping as tibki defines them (tibki/dynamics.py), in
+    """D-BKI's scene-flow model, forgetting and clamping as tibki defines them (tibki/models/), in
     float64 dictionaries keyed by voxel: α (observed mass) and f per class, scan by scan.
 
     step() takes a scan's training set (points, labels 0 … K−1, flow), as BKIMap.training_from_scan

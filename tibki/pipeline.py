@@ -19,6 +19,7 @@ from .config import MapConfig
 from .errors import MapFileError, TibkiError
 from .kernels.states import STATE_NAMES
 from .map import BKIMap
+from .models import scan_inputs
 from .fileio import remove_stale_temps, write_json
 
 CHECKPOINT_STATE = "checkpoint.json"
@@ -104,8 +105,9 @@ def warm_up(config: MapConfig) -> None:
         origin = np.asarray(config.center_m)
         hits = origin + np.eye(dim)[:1] * max(2 * config.free_resolution, 3 * config.resolution)
         labels = np.ones(1, np.int32)
-        temporal = {"flow": np.zeros_like(hits)} if config.spatiotemporal else {}  # a D-BKI map needs flow
-        if config.forget_unit == "seconds":
+        inputs = scan_inputs(config)  # what the map's models need of each scan
+        temporal = {"flow": np.zeros_like(hits)} if "flow" in inputs else {}
+        if "time" in inputs:
             temporal["time"] = 0.0
         m.insert_scan(hits, origin=origin, labels=labels, **temporal)
         m.extract()

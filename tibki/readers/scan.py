@@ -55,10 +55,13 @@ class Scan:
         occupancy map (num_class 2) takes every hit as occupied, whatever classes the labels name."""
         frame = {"origin": self.origin} if self.world_frame else {"pose": self.pose}
         labels = self.labels if bki_map.num_class > 2 else None
+        from ..models import scan_inputs  # (here: the models import Taichi, readers need not)
+
+        inputs = scan_inputs(bki_map.config)  # what the map's models need (tibki/models)
         temporal = {}
-        if bki_map.config.spatiotemporal:
+        if "flow" in inputs:
             temporal["flow"] = self.flow
-        if bki_map.config.forget_unit == "seconds":
+        if "time" in inputs:
             temporal["time"] = self.timestamp
         return dict(points=self.points, labels=labels, free_beams=self.free_beams, **frame, **temporal)
 
