@@ -31,7 +31,7 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
 def single_process(folder, config, threads: int) -> float:
     """Seconds to fuse every scan of the folder in this process (kernels compiled beforehand)."""
-    from tibki.pipeline import warm_up
+    from tibki.run.loop import warm_up
     from tibki.readers import PcdFolder
 
     warm_up(config)
@@ -83,7 +83,7 @@ def merge_cost(folder, config, count: int, chunk_size: int) -> dict:
         parts.append(SparseCounts.of_map(m))
         m.destroy()
     from tibki.distributed.tasks import merge_partials
-    from tibki.pipeline import FuseReport
+    from tibki.run.loop import FuseReport
 
     merge_partials(config, (parts[0], FuseReport()))  # compile
     start = time.perf_counter()

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 import tibki
-from tibki.oracle import oracle_counts
-from tibki.synthetic import synthetic_scan
+from tibki.core.oracle import oracle_counts
+from tibki.sim.synthetic import synthetic_scan
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 

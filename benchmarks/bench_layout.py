@@ -21,8 +21,8 @@ import numpy as np
 
 import tibki
 from tibki.kernels import grid as grid_module
-from tibki.runtime import pointer_snodes_supported
-from tibki.synthetic import synthetic_scan
+from tibki.core.runtime import pointer_snodes_supported
+from tibki.sim.synthetic import synthetic_scan
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_insert import timed  # noqa: E402  (benchmarks/ is a folder of scripts)

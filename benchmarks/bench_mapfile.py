@@ -1,7 +1,7 @@
 """Map-file save and load: speed (MB/s of map = keys + counts bytes), file size and peak memory,
 against the old save (extract().sorted() + np.savez_compressed), and the codecs one could use.
 
-Builds a map from simulated 64×2048 LiDAR scans in a large box world (tibki.synthetic), then
+Builds a map from simulated 64×2048 LiDAR scans in a large box world (tibki.sim.synthetic), then
   - save: BKIMap.save (keys+counts compaction in block-major order, streamed as stored .npz members),
   - load: BKIMap.load (read + BKIMap.from_counts); then --repeats rounds of save and load
     alternated, timed without tracemalloc (best and median MB/s),
@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 import tibki
-from tibki.runtime import taichi_initialized
-from tibki.synthetic import RoomWorld, synthetic_scan
+from tibki.core.runtime import taichi_initialized
+from tibki.sim.synthetic import RoomWorld, synthetic_scan
 
 
 def build_map(scans: int, num_class: int, max_range: float, beams: int, azimuths: int):

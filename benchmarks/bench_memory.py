@@ -1,6 +1,6 @@
 """Memory of many-class (K = 20) maps by measurement: leaf block size and count type.
 
-Workloads (tibki.synthetic, no data download), K = 20 classes faked from the surfaces:
+Workloads (tibki.sim.synthetic, no data download), K = 20 classes faked from the surfaces:
 - street: a drive of simulated 64 × 2048 LiDAR scans along an 80 × 24 m corridor with no ceiling in
   range (walls, ground and boxes, like a street), the semantic BKI authors' SemanticKITTI parameters
   (0.3 m, ℓ 0.3 m, σ0 10), 30 m range;
@@ -12,7 +12,7 @@ voxel (active leaf blocks × block bytes / observed voxels: a count, determinist
 process's resident memory per observed voxel (indicative: it includes the pointer nodes), training
 points/s of the update (2 shared cores: indicative only; candidates alternate in one process, best of
 the rounds) and the time to clear the map. Exactness: the counts of every candidate against the
-float64 oracle (tibki.oracle) over a 4-scan 32 × 1024 street drive.
+float64 oracle (tibki.core.oracle) over a 4-scan 32 × 1024 street drive.
 
     python benchmarks/bench_memory.py [--tiny] [--threads 2] [--json out.json]
 """
@@ -29,8 +29,8 @@ import numpy as np
 import tibki
 from tibki.kernels.keys import pack_keys
 from tibki.kernels import grid as grid_module
-from tibki.oracle import oracle_counts
-from tibki.synthetic import RoomWorld, synthetic_scan
+from tibki.core.oracle import oracle_counts
+from tibki.sim.synthetic import RoomWorld, synthetic_scan
 
 K = 20
 CANDIDATES = (("2³ f32", 2, "f32"), ("4³ f32", 4, "f32"), ("2³ f16", 2, "f16"), ("4³ f16", 4, "f16"))
@@ -67,7 +67,7 @@ def resident_bytes() -> int:
 
 
 class _CountDtype:
-    """Stands in for the taichi module in tibki.map while a map is made: its f32 is the candidate's
+    """Stands in for the taichi module in tibki.core.map while a map is made: its f32 is the candidate's
     count dtype (tibki has no count-dtype option; this measures what f16 would give)."""
 
     def __init__(self, taichi, dtype):
@@ -81,7 +81,7 @@ def make_map(config, leaf: int, dtype: str):
     """A map with leaf^3 blocks (through grid.SMALL_LEAF_CHANNELS) and f32 or f16 counts."""
     import taichi as ti
 
-    import tibki.map as map_module
+    import tibki.core.map as map_module
 
     small = grid_module.SMALL_LEAF_CHANNELS
     grid_module.SMALL_LEAF_CHANNELS = K if leaf == 2 else K + 1

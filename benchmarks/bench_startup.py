@@ -22,8 +22,8 @@ import taichi as ti  # noqa: E402
 IMPORTED_TAICHI = time.perf_counter()
 
 import tibki  # noqa: E402
-import tibki.fusion  # noqa: E402, F401
-import tibki.mapfile  # noqa: E402, F401
+import tibki.run.fusion  # noqa: E402, F401
+import tibki.io.mapfile  # noqa: E402, F401
 import tibki.readers  # noqa: E402, F401
 
 IMPORTED_TIBKI = time.perf_counter()
@@ -38,7 +38,7 @@ def scans_and_config(tiny: bool):
 
         scans = [(s.points, s.origin) for s in PcdFolder(folder)]
         return scans[:3] if tiny else scans, tibki.preset("la3dm_sim_structured")
-    from tibki.synthetic import synthetic_scan
+    from tibki.sim.synthetic import synthetic_scan
 
     origins = [np.array([x, 0.0, 1.5]) for x in np.linspace(-2.0, 2.0, 3 if tiny else 12)]
     beams, azimuths = (8, 128) if tiny else (16, 256)

@@ -71,7 +71,7 @@ def baselines(points, labels, threads: int) -> dict:
     """The float64 numpy oracle and the numba-parallel scatter on the same training points."""
     from bench_insert import numba_scatter_factory  # benchmarks/ is on sys.path (see worker)
 
-    from tibki.oracle import oracle_counts
+    from tibki.core.oracle import oracle_counts
 
     out = {}
     sample = min(len(points), 20000)
@@ -90,7 +90,7 @@ def worker(threads: int, tiny: bool, cache: bool = True, extras: bool = False, a
     import taichi as ti
 
     import tibki
-    from tibki.synthetic import synthetic_scan
+    from tibki.sim.synthetic import synthetic_scan
 
     tibki.init(arch, threads=threads if arch == "cpu" else 0, offline_cache=cache)
     beams, azimuths, scans_n = (8, 256, 3) if tiny else (64, 2048, 6)

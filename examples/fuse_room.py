@@ -1,7 +1,7 @@
 """Fuse a short simulated LiDAR drive through a room into an occupancy and a semantic BKI map.
 
 Needs no downloaded data: the room, its boxes and spheres and the LiDAR are analytic
-(tibki.synthetic). Prints what each map holds, checks the maps against the known room
+(tibki.sim.synthetic). Prints what each map holds, checks the maps against the known room
 geometry, and writes both maps to OUTDIR (default: results/fuse_room).
 
     python examples/fuse_room.py [-o OUTDIR] [--scans 6] [--threads 2]
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 import tibki
-from tibki.synthetic import NUM_CLASSES, RoomWorld, drive
+from tibki.sim.synthetic import NUM_CLASSES, RoomWorld, drive
 
 
 def fuse(config: tibki.MapConfig, scans, semantic: bool):

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 import tibki
-from tibki.exports import to_png
+from tibki.io.exports import to_png
 from tibki.readers import CarmenLog
 
 DEFAULT_LOG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "intel" / "intel-corrected.log.gz"

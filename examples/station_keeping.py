@@ -19,7 +19,7 @@ from tibki.evaluation.experiment import octomap_available
 
 def snapshots(scans, counts, config):
     """Scored tibki map after the first n scans, for each n in counts (one map, fused incrementally)."""
-    from tibki.pipeline import warm_up
+    from tibki.run.loop import warm_up
 
     warm_up(config)
     out, bki_map = {}, tibki.BKIMap(config)

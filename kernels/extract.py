@@ -1,7 +1,7 @@
 """Compaction of a count grid into dense tables of its observed voxels.
 
 Rows come out in block-major order: blocks sorted by their index (lexicographically), and within a
-block its voxels row-major, so that a map file needs no sort (tibki.mapfile) and every run lists
+block its voxels row-major, so that a map file needs no sort (tibki.io.mapfile) and every run lists
 the same map the same way. Sparse grids list their active blocks (list_blocks), the host sorts
 them and turns their observed counts into row offsets; grids of dense blocks (the dense and
 hashed layouts) number their blocks and take offsets the same way. No 64-bit atomic is needed

@@ -22,7 +22,6 @@ import taichi as ti
 from . import pointer_memory
 from .address import DIRECT
 from .hashed import HashedBlocks
-from .keys import BITS
 from .posterior import channel_index
 
 # Node sizes matter too (measured): with 16-40 KB pointer or leaf nodes a process crashed after
@@ -54,7 +53,7 @@ class GridBudget:
     """What grids may allocate: pointer trees in a process (Taichi 1.7.x crashes after some 16-30,
     cf. taichi #8750), bytes of one dense window or hashed pool, and bytes of Taichi's pointer memory
     (kernels/pointer_memory.py). The caller chooses; tibki reads TIBKI_MAX_TREES, TIBKI_DENSE_BYTES and
-    TIBKI_POINTER_BYTES (tibki.runtime.grid_budget)."""
+    TIBKI_POINTER_BYTES (tibki.core.runtime.grid_budget)."""
 
     max_trees: int = 12
     dense_bytes: int = dataclasses.field(default_factory=lambda: default_dense_bytes())
@@ -241,7 +240,7 @@ class Grid:
         return self.arena.field
 
     def next_mark(self) -> int:
-        """A cell mark (−1, −2, …) that no cell of this slot holds yet. Scratch grids (tibki/training.py)
+        """A cell mark (−1, −2, …) that no cell of this slot holds yet. Scratch grids (tibki/core/training.py)
         mark each pass's cells with a new one, so that the marks of earlier passes need no clearing:
         the counter lives with the slot, whichever grid object holds it."""
         marks = self.arena.marks

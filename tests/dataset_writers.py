@@ -9,7 +9,7 @@ from tibki.sim.writers import write_kitti_sequence, write_pcd  # noqa: F401 (re-
 
 def room_scans(count=3, seed=0):
     """(points, origin) world-frame scans of the built-in room, small."""
-    from tibki.synthetic import drive
+    from tibki.sim.synthetic import drive
 
     return [(p, o) for p, _, o in drive(scans=count, beams=8, azimuths=120, seed=seed)]
 

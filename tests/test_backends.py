@@ -12,7 +12,7 @@ import pytest
 import tibki
 from conftest import assert_counts_close
 from tibki import sim
-from tibki.runtime import pointer_snodes_supported
+from tibki.core.runtime import pointer_snodes_supported
 
 SCRIPT = Path(__file__).parent / "scripts" / "fuse_on_backend.py"
 

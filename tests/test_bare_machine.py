@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import tibki
-from tibki.errors import ScanError
-from tibki.exports import export_map
+from tibki.core.errors import ScanError
+from tibki.io.exports import export_map
 from tibki.kernels.states import OCCUPIED
 from tibki.readers import PointFolder
-from tibki.ply import write_ply_points
+from tibki.io.ply import write_ply_points
 from without_open3d import LIBUSB_ERROR, block_open3d, open3d_or_skip
 
 from conftest import CHILD_CWD

@@ -47,7 +47,7 @@ def run_script(name: str, tmp_path, *args) -> dict:
 
 
 def test_bench_layout_tiny(tmp_path, taichi_runtime):
-    from tibki.runtime import pointer_snodes_supported
+    from tibki.core.runtime import pointer_snodes_supported
 
     result = run_script("bench_layout", tmp_path, "--arch", taichi_runtime)
     sparse = pointer_snodes_supported()  # the leaf study and the pointer layout need pointer SNodes

@@ -12,8 +12,8 @@ import pytest
 from conftest import CHILD_CWD, assert_counts_close, load_script
 from tibki import MapConfig
 from tibki.kernels import binned_scatter
-from tibki.oracle import oracle_counts
-from tibki.training import InternalKernelError
+from tibki.core.oracle import oracle_counts
+from tibki.core.training import InternalKernelError
 
 SCRIPT = Path(__file__).parent / "scripts" / "binned_cases.py"
 binned_cases = load_script("tests/scripts", "binned_cases")

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from conftest import CHILD_CWD, assert_counts_close
 from dataset_writers import room_scans, write_pcd_folder
 from tibki import BKIMap, MapConfig
-from tibki.cli import app
+from tibki.run.cli import app
 
 runner = CliRunner()
 
@@ -50,7 +50,7 @@ def test_fuse_writes_map_config_summary_and_exports(pcd_folder, tmp_path):
 
 
 def test_scans_range_and_stride(pcd_folder, tmp_path):
-    from tibki.fileio import temp_path
+    from tibki.io.fileio import temp_path
 
     # what a run killed during its exports leaves: temporaries and the summary of the run before
     stale = [tmp_path / ".map.npz.k2j4h8x1.tibki-tmp", temp_path(tmp_path / "map.ply", ".ply")]
@@ -152,7 +152,7 @@ def test_bad_output_folders_and_exports_are_refused_before_fusing(pcd_folder, tm
 
 
 def test_export_and_query_write_errors_are_one_line(tmp_path, make_map):
-    from tibki.mapfile import save_counts
+    from tibki.io.mapfile import save_counts
 
     save_counts(tmp_path / "m.npz", MapConfig(resolution=0.1), np.array([[-53, 0, 0], [10, 2, 3]], np.int32),
                 np.array([[0, 9], [9, 0]], np.float32))
@@ -167,7 +167,7 @@ def test_export_and_query_write_errors_are_one_line(tmp_path, make_map):
 
 
 def test_info_bounds_are_rounded_to_the_resolution(tmp_path):
-    from tibki.mapfile import save_counts
+    from tibki.io.mapfile import save_counts
 
     save_counts(tmp_path / "m.npz", MapConfig(resolution=0.1), np.array([[-53, 0, 0], [10, 2, 3]], np.int32),
                 np.array([[0, 9], [9, 0]], np.float32))
@@ -191,7 +191,7 @@ def test_an_arch_that_does_not_start_is_refused(pcd_folder, tmp_path):
     import sys
 
     def tibki_fuse(out, arch):
-        code = "import sys; from tibki.cli import main; sys.argv[0] = 'tibki'; main()"
+        code = "import sys; from tibki.run.cli import main; sys.argv[0] = 'tibki'; main()"
         return subprocess.run([sys.executable, "-c", code, "fuse", str(pcd_folder), "-o", str(out), "--arch", arch,
                                "--no-progress", "--threads", "1", "--scans", "0:1"],
                               capture_output=True, text=True, timeout=300, cwd=CHILD_CWD)
@@ -318,7 +318,7 @@ def test_fuse_a_carmen_log_into_a_2d_map(tmp_path):
 def test_the_scan_fingerprint_covers_the_held_scans_and_the_dataset_files(tmp_path):
     import shutil
 
-    from tibki.pipeline import scan_fingerprint
+    from tibki.run.checkpoints import scan_fingerprint
     from tibki.readers.scan import ScanReader
 
     class Files(ScanReader):
@@ -399,7 +399,7 @@ def test_every_config_field_is_an_option_with_its_description(pcd_folder, tmp_pa
     """The parameter options come from MapConfig's fields: none is missing, each says what it is."""
     import dataclasses
 
-    from tibki.cli_options import config_parameters, field_help, option_name
+    from tibki.run.cli_options import config_parameters, field_help, option_name
 
     parameters = {p.name for p in config_parameters()}
     assert parameters == {f.name for f in dataclasses.fields(MapConfig)} - {"dim"}
@@ -415,7 +415,7 @@ def test_every_config_field_is_an_option_with_its_description(pcd_folder, tmp_pa
 
 def test_a_run_from_a_script_through_the_plan(pcd_folder, tmp_path):
     """The run object that `tibki fuse` uses, without the command line: plan, then run."""
-    from tibki.fusion import FusionRun, RunHooks, plan_run
+    from tibki.run.fusion import FusionRun, RunHooks, plan_run
 
     lines = []
     plan = plan_run(pcd_folder, overrides={"resolution": 0.2, "ell": 0.4}, scans="1:3", outdir=tmp_path / "run",

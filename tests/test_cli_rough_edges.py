@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from dataset_writers import room_scans, write_carmen_log, write_pcd
 from tibki import MapConfig
-from tibki.cli import app
+from tibki.run.cli import app
 
 runner = CliRunner()
 SMALL = ["--resolution", "0.4", "--ell", "0.8", "--max-range", "8", "--no-progress"]  # a few thousand voxels
@@ -75,7 +75,7 @@ def test_empty_and_all_zero_scans_warn_and_the_run_goes_on(scans, tmp_path):
 
 
 def test_resume_with_another_no_return_policy_is_refused(tmp_path, monkeypatch):
-    from tibki.errors import ScanError
+    from tibki.core.errors import ScanError
     from tibki.readers.carmen import CarmenLog
 
     ranges = np.full(90, 3.0)
@@ -139,7 +139,7 @@ def test_an_output_folder_in_use_by_another_run_is_refused(folder, tmp_path):
 
 
 def test_info_refuses_counts_that_are_not_finite(tmp_path):
-    from tibki.mapfile import save_counts
+    from tibki.io.mapfile import save_counts
 
     path = tmp_path / "m.npz"
     save_counts(path, MapConfig(resolution=0.1), np.array([[0, 0, 0], [1, 2, 3]], np.int32),

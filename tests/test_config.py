@@ -78,7 +78,7 @@ def test_layout_names_are_the_storage_types_and_the_former_name_is_read():
     former name (also a kernel's), is read as "pointer"."""
     from tibki.kernels.storage import LAYOUTS, PointerGrid
 
-    from tibki.config import LAYOUTS as CONFIG_LAYOUTS
+    from tibki.core.config import LAYOUTS as CONFIG_LAYOUTS
     assert set(CONFIG_LAYOUTS) == set(LAYOUTS) | {"auto"}
     assert all(grid_type.layout == name for name, grid_type in LAYOUTS.items())
     assert MapConfig(layout="sparse").layout == "pointer" and LAYOUTS["pointer"] is PointerGrid

@@ -2,7 +2,7 @@
 import pytest
 
 from tibki import ConfigError, MapConfig
-from tibki.config_files import layer_configs
+from tibki.io.config_files import layer_configs
 
 from original_configs import DBKI_DATASET, LA3DM_DATASET, LA3DM_METHOD, SBKI_DATASET, SBKI_METHOD, write_config
 

@@ -6,7 +6,7 @@ import pytest
 from typer.testing import CliRunner
 
 import tibki
-from tibki.cli import app
+from tibki.run.cli import app
 from tibki.evaluation import compare_maps, octomap_from_scans, scored_bki, scored_octomap, world_truth
 from tibki.sim import NUM_CLASSES, Lidar, loop_trajectory, make_world, simulate
 from without_open3d import run_cli_without_open3d

@@ -4,7 +4,7 @@ import json
 import pytest
 from typer.testing import CliRunner
 
-from tibki.cli import app
+from tibki.run.cli import app
 from tibki.evaluation.experiment import octomap_available
 from without_open3d import run_cli_without_open3d
 

@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 import tibki
-from tibki.cli import app
+from tibki.run.cli import app
 from tibki.distributed import DatasetSpec, SparseCounts, TiledMap, merge_counts
 from tibki.readers import PcdFolder
 
@@ -97,7 +97,7 @@ def test_tiled_map_info_export_and_query_match_the_whole_map(scan_folder, refere
     # export and query through the CLI, against the whole map
     assert runner.invoke(app, ["export", str(out), "--to", "csv", "-o", str(tmp_path / "t.csv")]).exit_code == 0
     whole, table = reference
-    from tibki.exports import to_csv
+    from tibki.io.exports import to_csv
 
     to_csv(whole, tmp_path / "w.csv")
     tiled_rows = np.genfromtxt(tmp_path / "t.csv", delimiter=",", skip_header=1, usecols=(0, 1, 2, 3, 4))

@@ -11,8 +11,8 @@ import pytest
 from conftest import assert_counts_close
 from tibki import MapConfig
 from tibki.models import TIME_JITTER_S
-from tibki.errors import ConfigError, InputWarning, ScanError
-from tibki.oracle import OracleTemporalMap, matern32_np
+from tibki.core.errors import ConfigError, InputWarning, ScanError
+from tibki.core.oracle import OracleTemporalMap, matern32_np
 from tibki.readers import KittiSequence
 
 from dataset_writers import write_pcd

@@ -109,7 +109,7 @@ def test_torch_tensors_go_in_without_a_copy(make_map, rng):
     ta, tb = a.extract().sorted(), b.extract().sorted()
     np.testing.assert_array_equal(ta.keys, tb.keys)
     np.testing.assert_allclose(ta.counts, tb.counts, rtol=1e-6)
-    from tibki.scan_input import host_array
+    from tibki.core.scan_input import host_array
 
     tensor = torch.from_numpy(points)
     assert np.shares_memory(host_array(tensor), points)

@@ -7,7 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 import tibki
-from tibki.cli import app
+from tibki.run.cli import app
 from tibki.evaluation.metrics import confusion
 from tibki.sim.writers import write_kitti_sequence
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from tibki import OCCUPIED, MapConfig
-from tibki.exports import export_map
+from tibki.io.exports import export_map
 
 
 @pytest.fixture
@@ -85,8 +85,8 @@ def test_unknown_format_is_named(small_map, tmp_path):
 
 
 def test_octomap_export_of_a_2d_map_is_refused_before_writing(make_map, tmp_path):
-    from tibki.errors import ExportError
-    from tibki.exports import check_export
+    from tibki.core.errors import ExportError
+    from tibki.io.exports import check_export
 
     with pytest.raises(ExportError, match="bt export .* needs a 3-D map; this map is 2-D"):
         check_export("bt", dim=2)
@@ -112,7 +112,7 @@ def outdoor_map(make_map, rng):
 
 
 def test_png_slices_and_height_colours_follow_the_occupied_band(make_map, rng, tmp_path):
-    from tibki.exports import height_limits, slice_levels
+    from tibki.io.exports import height_limits, slice_levels
 
     m, tops = outdoor_map(make_map, rng)
     table = m.extract()
@@ -129,7 +129,7 @@ def test_png_slices_and_height_colours_follow_the_occupied_band(make_map, rng, t
 
 
 def test_height_colours_of_a_map_without_occupied_voxels(make_map):
-    from tibki.exports import height_limits, slice_levels
+    from tibki.io.exports import height_limits, slice_levels
 
     assert height_limits([]) == (0.0, 1.0)
     assert list(slice_levels(np.array([4, 5, 6]), np.zeros(3, bool))) == [4, 5, 6]

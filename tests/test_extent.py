@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from tibki import MapConfig
-from tibki.extent import MAX_GROWTH, dataset_origins, dropped_warning, fit_to_data
+from tibki.core.extent import MAX_GROWTH, dataset_origins, dropped_warning, fit_to_data
 
 
 def test_a_map_is_centred_on_its_sensor_origins():

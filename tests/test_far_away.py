@@ -4,8 +4,8 @@ import pytest
 
 import tibki
 from tibki import MapConfig
-from tibki.map import ORIGIN_SNAP_VOXELS
-from tibki.synthetic import synthetic_scan
+from tibki.core.map import ORIGIN_SNAP_VOXELS
+from tibki.sim.synthetic import synthetic_scan
 
 
 def exact_shift(shift, resolution):

@@ -6,7 +6,7 @@ from pypcd4 import Encoding
 
 from tibki import MapConfig, ScanError
 from tibki.readers import KittiSequence, PcdFolder, Scan, open_dataset
-from tibki.scan_input import as_flow
+from tibki.core.scan_input import as_flow
 
 from dataset_writers import write_dbki_kitti_sequence, write_pcd
 from test_readers import ascii_pcd, rotation_z
@@ -234,8 +234,8 @@ def test_forgetting_per_second_on_a_dataset_without_times_is_refused_before_fusi
 
 
 def test_plan_accepts_a_spatiotemporal_run_on_datasets_with_flow(tmp_path, rng):
-    from tibki.errors import TibkiError
-    from tibki.fusion import plan_run
+    from tibki.core.errors import TibkiError
+    from tibki.run.fusion import plan_run
 
     folder, label_map, *_ = dbki_sequence(tmp_path, rng)
     spatiotemporal = dict(spatiotemporal=True, num_class=3, moving_classes=[1])
@@ -254,7 +254,7 @@ def test_plan_accepts_a_spatiotemporal_run_on_datasets_with_flow(tmp_path, rng):
 
 def test_a_stride_with_scene_flow_is_noted(tmp_path, rng):
     # a scan's flow spans one scan interval: with --stride the fused scans are several intervals apart
-    from tibki.fusion import plan_run
+    from tibki.run.fusion import plan_run
 
     for i in range(4):
         write_pcd(tmp_path / f"scan_{i + 1}.pcd", rng.random((20, 3)) + 1, (i * 0.1, 0, 0.5, 1, 0, 0, 0),

@@ -10,8 +10,8 @@ from conftest import assert_counts_close
 from tibki import ExtentError, MapConfig
 from tibki.kernels import grid as grid_module
 from tibki.kernels.hashed import EMPTY, blocks_touched, build_table, hash_blocks
-from tibki.oracle import oracle_counts
-from tibki.runtime import pointer_snodes_supported
+from tibki.core.oracle import oracle_counts
+from tibki.core.runtime import pointer_snodes_supported
 
 
 def probe(keys, slots, block):

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from tibki import FREE, OCCUPIED, UNKNOWN, MapConfig
-from tibki.oracle import oracle_continuous, oracle_counts, oracle_posterior
+from tibki.core.oracle import oracle_continuous, oracle_counts, oracle_posterior
 
 
 def random_training(rng, n, dim, num_class, span=2.0):

@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from tibki import ConfigError, InputWarning, MapConfig, ScanError
-from tibki.cli import app
+from tibki.run.cli import app
 from tibki.readers import PcdFolder
 
 from dataset_writers import write_pcd
@@ -94,7 +94,7 @@ def test_unsigned_label_field_with_a_fraction_or_a_negative_value_is_refused_wit
 
 def test_semantic_bki_method_file_alone_says_it_makes_a_two_class_map(tmp_path):
     path = write_config(tmp_path, "semantic_bki.yaml", SBKI_METHOD)
-    from tibki.config_files import layer_configs
+    from tibki.io.config_files import layer_configs
 
     with pytest.raises(ConfigError) as error:
         layer_configs([path])
@@ -153,7 +153,7 @@ def test_eval_truth_pcd_with_extra_tokens_warns_as_input_warning(two_maps, tmp_p
 def test_eval_command_prints_the_extra_tokens_warning_as_one_line(two_maps, tmp_path):
     from typer.testing import CliRunner
 
-    from tibki.cli import app
+    from tibki.run.cli import app
 
     path = ascii_pcd(tmp_path / "extra.pcd", ["1.25 0.25 0.25 1 -1"])
     result = CliRunner().invoke(app, ["eval", str(two_maps[0]), "--truth", str(path)])

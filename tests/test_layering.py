@@ -30,3 +30,15 @@ def test_states_keys_and_config_do_not_import_taichi():
     code = ("import sys, tibki; from tibki.kernels import states, keys; from tibki import FREE, MapConfig; "
             "MapConfig(num_class=4).state_rule_vector(); sys.exit('taichi' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], cwd=CHILD_CWD).returncode == 0
+
+
+def test_every_subpackage_is_installed():
+    """pyproject lists the packages: a folder of tibki/ with an __init__.py that it leaves out would be
+    missing from a non-editable install (as CI makes)."""
+    import tomllib
+
+    root = KERNELS.parent
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {"tibki." + ".".join(p.parent.relative_to(root / "tibki").parts) if p.parent != root / "tibki" else "tibki"
+             for p in (root / "tibki").rglob("__init__.py")}
+    assert found | {"tibki.kernels"} == listed

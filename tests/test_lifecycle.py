@@ -7,7 +7,7 @@ import pytest
 import taichi as ti
 
 from tibki import BKIMap, MapConfig
-from tibki.runtime import pointer_snodes_supported
+from tibki.core.runtime import pointer_snodes_supported
 
 from conftest import CHILD_CWD
 
@@ -97,7 +97,7 @@ def test_deferred_clears_run_before_the_tree_serves_another_map():
     # (a process that ends next skips it); the clear runs before the arena hands out a slot again, for
     # every slot that owes one, so the memory is reused.
     from tibki.kernels import grid as grids
-    from tibki.runtime import pointer_snodes_supported
+    from tibki.core.runtime import pointer_snodes_supported
 
     if not pointer_snodes_supported():
         pytest.skip("slot ranges of a pointer tree")

@@ -4,8 +4,8 @@ import pytest
 
 from conftest import assert_counts_close
 from tibki import MapConfig
-from tibki.oracle import oracle_counts
-from tibki.synthetic import synthetic_scan
+from tibki.core.oracle import oracle_counts
+from tibki.sim.synthetic import synthetic_scan
 
 K = 20
 
@@ -31,7 +31,7 @@ def test_k20_counts_match_the_oracle(make_map, rng, layout):
 def test_k20_map_of_a_lidar_scan_is_within_4k_plus_16_bytes_per_voxel(make_map):
     """The memory target on bench_suite's semantic K = 20 figure: one simulated 64 × 2048 LiDAR scan of
     the room, 0.3 m, ℓ 0.3, σ0 10 (a count of blocks and voxels, not a time; 125.7 with 4³ leaf blocks)."""
-    from tibki.runtime import pointer_snodes_supported
+    from tibki.core.runtime import pointer_snodes_supported
 
     if not pointer_snodes_supported():  # a hashed pool also holds the blocks that ℓ-balls only might reach
         pytest.skip("the memory target is the pointer layout's; this backend has no pointer SNodes")

@@ -6,7 +6,7 @@ import pytest
 
 import tibki
 from tibki import MapConfig, MapFileError
-from tibki import fileio, mapfile
+from tibki.io import fileio, mapfile
 
 
 @pytest.fixture
@@ -201,7 +201,7 @@ def test_rows_out_of_block_major_order_are_sorted_and_a_repeated_key_is_caught(f
 
 @pytest.mark.parametrize("layout", ["pointer", "hashed", "dense"])
 def test_every_layout_extracts_in_block_major_order_and_files_keep_it(make_map, rng, layout, tmp_path):
-    from tibki.runtime import pointer_snodes_supported
+    from tibki.core.runtime import pointer_snodes_supported
 
     if layout == "pointer" and not pointer_snodes_supported():
         pytest.skip("no pointer SNodes on this arch")
@@ -218,7 +218,7 @@ def test_every_layout_extracts_in_block_major_order_and_files_keep_it(make_map, 
 
 @pytest.mark.parametrize("layout", ["pointer", "hashed", "dense"])
 def test_extract_counts_is_extract_without_the_posterior(make_map, rng, layout):
-    from tibki.runtime import pointer_snodes_supported
+    from tibki.core.runtime import pointer_snodes_supported
 
     if layout == "pointer" and not pointer_snodes_supported():
         pytest.skip("no pointer SNodes on this arch")
@@ -305,7 +305,7 @@ def test_a_map_and_a_tiled_map_are_readable_maps(make_map, tmp_path):
     import json
 
     from tibki.distributed.tiled import MANIFEST, TILED_FORMAT, TILED_VERSION, TiledMap
-    from tibki.readable import ReadableMap
+    from tibki.io.readable import ReadableMap
 
     assert isinstance(make_map(MapConfig()), ReadableMap)
     (tmp_path / MANIFEST).write_text(json.dumps({"format": TILED_FORMAT, "version": TILED_VERSION,

@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 
 from conftest import CHILD_CWD, assert_counts_close, load_script
 from tibki import MapConfig
-from tibki.errors import InputWarning
-from tibki.oracle import oracle_counts
+from tibki.core.errors import InputWarning
+from tibki.core.oracle import oracle_counts
 
 memory_cases = load_script("tests/scripts", "memory_cases")
 _beams, _both_layouts, _assert_layouts_agree = (memory_cases._beams, memory_cases._both_layouts,

@@ -4,7 +4,7 @@ import pytest
 
 from conftest import assert_counts_close
 from tibki import MapConfig
-from tibki.synthetic import drive
+from tibki.sim.synthetic import drive
 
 
 @pytest.fixture(scope="module")

@@ -450,7 +450,7 @@ def test_scan_errors_name_their_source(make_map):
 def run_fuse(*args):
     from typer.testing import CliRunner
 
-    from tibki.cli import app
+    from tibki.run.cli import app
 
     return CliRunner().invoke(app, ["fuse", *map(str, args), "--no-progress"])
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from conftest import require_data, require_reference
 from original_configs import SBKI_DATASET, SBKI_METHOD, write_config
-from tibki.config_files import layer_configs
+from tibki.io.config_files import layer_configs
 from tibki.kernels.keys import pack_keys
 from tibki.readers import PcdFolder
 

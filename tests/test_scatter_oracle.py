@@ -4,7 +4,7 @@ import pytest
 
 from conftest import assert_counts_close
 from tibki import MapConfig
-from tibki.oracle import oracle_counts, sparse_kernel_np
+from tibki.core.oracle import oracle_counts, sparse_kernel_np
 
 
 @pytest.mark.parametrize("dim", [2, 3])

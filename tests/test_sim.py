@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tibki.errors import TibkiError
+from tibki.core.errors import TibkiError
 from tibki.readers import KittiSequence, PcdFolder
 from tibki.sim import Lidar, Primitive, World, loop_trajectory, make_world, simulate, simulate_scan
 from tibki.sim.trajectory import pose_matrix

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from tibki.errors import TibkiError
+from tibki.core.errors import TibkiError
 from tibki.evaluation import NO_TRUTH, world_truth
 from tibki.evaluation.metrics import FREE, OCCUPIED
 from tibki.sim import (CAR, DYNAMIC_NUM_CLASSES, PEDESTRIAN, DynamicWorld, Lidar, Mover, Primitive, Waypoints, World,

@@ -3,7 +3,7 @@ import pytest
 import taichi as ti
 
 from tibki.kernels.sparse_kernel import sparse_kernel
-from tibki.oracle import sparse_kernel_np
+from tibki.core.oracle import sparse_kernel_np
 
 
 @ti.kernel

@@ -151,7 +151,7 @@ def test_free_span_keeps_only_samples_near_the_hit(make_map):
 
 def needs_scratch_grid():
     """Skip on backends without pointer SNodes: there cells are reduced in numpy (no scratch grid)."""
-    from tibki.runtime import pointer_snodes_supported
+    from tibki.core.runtime import pointer_snodes_supported
 
     if not pointer_snodes_supported():
         pytest.skip("this backend reduces cells in numpy: it has no scratch grid")

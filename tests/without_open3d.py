@@ -50,7 +50,7 @@ except ImportError as exc:
     assert "libusb" in str(exc), exc
 else:
     sys.exit("open3d was importable: the test would prove nothing")
-from tibki.cli import main
+from tibki.run.cli import main
 sys.argv = ["tibki", *sys.argv[1:]]
 main()
 """

@@ -8,16 +8,21 @@ import importlib
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "MapConfig": "config", "PRESETS": "config", "preset": "config",
-    "ConfigError": "errors", "ExtentError": "errors", "MapFileError": "errors", "ScanError": "errors",
-    "TibkiError": "errors", "InputWarning": "errors",
+    "MapConfig": "core.config", "PRESETS": "core.config", "preset": "core.config",
+    "ConfigError": "core.errors", "ExtentError": "core.errors", "MapFileError": "core.errors",
+    "ScanError": "core.errors", "TibkiError": "core.errors", "InputWarning": "core.errors",
     "FREE": "kernels.states", "OCCUPIED": "kernels.states", "STATE_NAMES": "kernels.states",
     "UNKNOWN": "kernels.states",
-    "BKIMap": "map", "init": "runtime", "taichi_initialized": "runtime",
-    "ScanStats": "training", "TrainingSet": "training", "Posterior": "voxels", "VoxelTable": "voxels",
+    "BKIMap": "core.map", "init": "core.runtime", "taichi_initialized": "core.runtime",
+    "ScanStats": "core.training", "TrainingSet": "core.training", "Posterior": "core.voxels",
+    "VoxelTable": "core.voxels",
 }
 
-_SUBPACKAGES = ("sim", "evaluation", "distributed", "readers")  # tibki.sim etc. without importing them first
+# tibki.sim etc. without importing them first. The architecture, a folder each (README, "Where things go"):
+# core (the map and its inference), models (what runs around each scan), kernels (the Taichi layer),
+# readers (datasets), io (map files, exports, the originals' config files), run (the fusion loop, its
+# outputs and checkpoints, the CLI, the demos), sim, evaluation, distributed.
+_SUBPACKAGES = ("core", "models", "readers", "io", "run", "sim", "evaluation", "distributed")
 
 __all__ = sorted(_EXPORTS)
 

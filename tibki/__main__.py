@@ -1,5 +1,5 @@
 """`python -m tibki …`: the `tibki` command."""
-from .cli import main
+from .run.cli import main
 
 if __name__ == "__main__":  # Dask's spawned workers import this module again: only the command runs main
     main()

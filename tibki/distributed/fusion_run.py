@@ -2,9 +2,9 @@
 import time
 from pathlib import Path
 
-from .. import pipeline
-from ..errors import TibkiError
-from ..fusion import RunHooks, RunPlan, finish, run_fields, save_map
+from ..run import loop, outputs
+from ..core.errors import TibkiError
+from ..run.fusion import RunHooks, RunPlan, finish, run_fields, save_map
 
 
 def open_client(workers: int, scheduler: str = None):
@@ -67,12 +67,12 @@ class DaskFusionRun:
 
     def run(self) -> dict:
         """Fuse on the cluster, write OUTDIR and return the summary."""
-        from ..map import BKIMap
-        from ..runtime import start_backend
+        from ..core.map import BKIMap
+        from ..core.runtime import start_backend
         from . import DatasetSpec, TiledMap, fuse_tiled_on_dask
 
         plan, hooks = self.plan, self.hooks
-        pipeline.prepare_outdir(plan.outdir)
+        outputs.prepare_outdir(plan.outdir)
         spec = DatasetSpec(str(Path(plan.dataset).resolve()), plan.fmt,
                            {k: str(v) if isinstance(v, Path) else v for k, v in plan.reader_options.items()})
         client, cluster = open_client(self.workers, self.scheduler)
@@ -85,7 +85,7 @@ class DaskFusionRun:
             if self.tile_size:
                 manifest = fuse_tiled_on_dask(client, spec, plan.indices, plan.config, plan.outdir, self.tile_size,
                                               chunk_size, plan.on_error, threads_per_task=self.threads or 1)
-                report = pipeline.FuseReport.from_dict(manifest["report"])
+                report = loop.FuseReport.from_dict(manifest["report"])
             else:
                 counts, report = self._fuse(client, spec, chunk_size)
         finally:
@@ -104,7 +104,7 @@ class DaskFusionRun:
         dask_options = {"workers": self.workers, "scheduler": self.scheduler, "chunk_size": chunk_size,
                         "tile_size": self.tile_size}
         try:
-            summary = pipeline.write_run_outputs(plan.outdir, result_map, plan.config, report, plan.exports,
+            summary = outputs.write_run_outputs(plan.outdir, result_map, plan.config, report, plan.exports,
                                                  plan.outdir / ("manifest.json" if self.tile_size else "map.npz"),
                                                  plan.started, **run_fields(plan), arch="cpu",
                                                  seconds_cluster=seconds_cluster, dask=dask_options)

@@ -3,8 +3,8 @@ import functools
 import json
 from pathlib import Path
 
-from ..fileio import atomic_write
-from ..pipeline import FuseReport
+from ..io.fileio import atomic_write
+from ..run.loop import FuseReport
 from . import tasks
 from .tasks import DatasetSpec
 from .tiled import MANIFEST, TILED_FORMAT, TILED_VERSION

@@ -43,7 +43,7 @@ _OPEN_READERS = {}  # this worker's reader, by DatasetSpec
 def ensure_taichi(arch: str = "cpu", threads: int = 0) -> None:
     """Initialise Taichi in this worker process once (a worker is its own program), and have it finalised
     when the process exits, so that the kernels it compiled reach Taichi's offline cache."""
-    from ..runtime import init, taichi_initialized
+    from ..core.runtime import init, taichi_initialized
 
     if not taichi_initialized():
         init(arch, threads=threads)
@@ -62,8 +62,8 @@ def _finalize_taichi() -> None:
 def fuse_chunk(spec: DatasetSpec, indices, config, on_error: str = "raise", arch: str = "cpu",
                threads: int = 0):
     """(SparseCounts, FuseReport) of the scans `indices` fused into a fresh map on this worker."""
-    from ..map import BKIMap
-    from ..pipeline import FuseReport, fuse_scans
+    from ..core.map import BKIMap
+    from ..run.loop import FuseReport, fuse_scans
 
     ensure_taichi(arch, threads)
     bki_map = BKIMap(config)
@@ -78,8 +78,8 @@ def merge_partials(config, *partials, arch: str = "cpu", threads: int = 0):
     """One (SparseCounts, FuseReport) from several: counts added on a Taichi grid of `config`
     (a parallel scatter, then extraction; several times faster than numpy's sort-based sum of
     merge_counts), reports combined."""
-    from ..map import BKIMap
-    from ..pipeline import FuseReport
+    from ..core.map import BKIMap
+    from ..run.loop import FuseReport
 
     ensure_taichi(arch, threads)
     bki_map = BKIMap(config)
@@ -106,8 +106,8 @@ def training_chunk(spec: DatasetSpec, indices, config, tile_voxels, on_error: st
 
     A point goes to every tile whose voxels lie within ℓ of it, so each tile gets all the mass it
     receives."""
-    from ..map import BKIMap
-    from ..pipeline import FuseReport, fuse_scans
+    from ..core.map import BKIMap
+    from ..run.loop import FuseReport, fuse_scans
 
     ensure_taichi(arch, threads)
     points, labels = [], []
@@ -171,8 +171,8 @@ def fuse_tile(tile, config, tile_voxels, path: str, scans: int, *buckets, arch: 
               threads: int = 0) -> dict:
     """Fuse one tile's training points and write its voxels (only those inside the tile) to `path`;
     returns its manifest entry."""
-    from ..map import BKIMap
-    from ..mapfile import save_counts
+    from ..core.map import BKIMap
+    from ..io.mapfile import save_counts
 
     ensure_taichi(arch, threads)
     tile = np.asarray(tile, np.int64)

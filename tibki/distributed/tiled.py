@@ -4,10 +4,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import MapConfig
-from ..errors import MapFileError
+from ..core.config import MapConfig
+from ..core.errors import MapFileError
 from ..kernels.keys import row_groups
-from ..voxels import Posterior, VoxelTable
+from ..core.voxels import Posterior, VoxelTable
 from .tasks import tile_of_keys
 
 MANIFEST = "manifest.json"  # the file that lists a tiled map's tiles
@@ -23,7 +23,7 @@ def is_tiled(path) -> bool:
 
 class TiledMap:
     """Read access to a tiled map: info, extract, query, and the exports (which call extract);
-    a tibki.readable.ReadableMap, like BKIMap.
+    a tibki.io.readable.ReadableMap, like BKIMap.
 
     Tiles are loaded one at a time into a Taichi map and freed again, so a query or an export
     needs one tile's memory at a time plus its result."""
@@ -51,7 +51,7 @@ class TiledMap:
         """Nothing to free: tiles are loaded and freed per call (here for the ReadableMap interface)."""
 
     def _load(self, entry):
-        from ..map import BKIMap
+        from ..core.map import BKIMap
 
         return BKIMap.load(self.manifest_path.parent / entry["file"])
 
@@ -82,7 +82,7 @@ class TiledMap:
 
     def query(self, points) -> Posterior:
         """Posterior of the voxel at each point, tile by tile (points in no tile: the prior)."""
-        from ..map import BKIMap
+        from ..core.map import BKIMap
 
         points = np.asarray(points, np.float32).reshape(-1, self.dim)
         tile_index = tile_of_keys(np.floor(points / self.resolution), self.tile_voxels)

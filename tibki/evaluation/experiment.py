@@ -3,7 +3,7 @@ import time
 from dataclasses import dataclass
 from typing import Optional
 
-from ..errors import TibkiError
+from ..core.errors import TibkiError
 from .baselines import octomap_from_scans, scored_octomap
 from .compare import Scored, compare_maps, scored_bki
 from .truth import world_truth
@@ -25,8 +25,8 @@ class Run:
 
 def fuse_bki(scans, config, name: str, keep: bool = False) -> Run:
     """Fuse world-frame Scan records into a new tibki map of `config`."""
-    from ..map import BKIMap
-    from ..pipeline import warm_up
+    from ..core.map import BKIMap
+    from ..run.loop import warm_up
 
     warm_up(config)
     bki_map = BKIMap(config)

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import TibkiError
+from ..core.errors import TibkiError
 from .compare import compare_maps, scored_bki
 from .metrics import OCCUPIED, confusion, iou_of_confusion
 from .truth import octomap_truth, point_truth, world_truth
@@ -46,7 +46,7 @@ def json_ready(values):
 
 
 def _evaluate_files(map_paths, truth: str, label_map=None) -> dict:
-    from ..map import BKIMap
+    from ..core.map import BKIMap
 
     names = [Path(p).stem for p in map_paths]
     if len(set(names)) < len(names):

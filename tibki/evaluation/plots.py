@@ -1,7 +1,7 @@
 """Figures of a comparison: ROC curves, and horizontal slices of occupancy and variance."""
 import numpy as np
 
-from ..fileio import atomic_write
+from ..io.fileio import atomic_write
 
 
 def _save(figure, path) -> None:

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..errors import TibkiError
+from ..core.errors import TibkiError
 from ..readers.kitti import KittiSequence, read_label_map
-from ..scan_input import apply_pose
+from ..core.scan_input import apply_pose
 
 
 def read_label_map_yaml(path) -> dict:

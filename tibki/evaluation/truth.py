@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import TibkiError
+from ..core.errors import TibkiError
 from .metrics import FREE, OCCUPIED
 
 NO_TRUTH = -1

@@ -14,7 +14,7 @@ import warnings
 
 import numpy as np
 
-from ..errors import InputWarning, ScanError
+from ..core.errors import InputWarning, ScanError
 
 # A scan time at most this many seconds before the last scan's is taken as 0 s elapsed (with a
 # warning); one further back is refused: scans out of order, not clock jitter.
@@ -90,7 +90,7 @@ class MapModel:
         return None
 
     def after_scatter(self, training) -> None:
-        """After the scan's training set (tibki.training.TrainingSet) and added_training went in."""
+        """After the scan's training set (tibki.core.training.TrainingSet) and added_training went in."""
 
     def state(self) -> dict:
         """Named arrays a map file keeps of the model."""

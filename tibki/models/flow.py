@@ -26,7 +26,7 @@ Where this departs from D-BKI's code (src/mapping/bkioctomap.cpp, bki.h, bkioctr
 """
 import numpy as np
 
-from ..errors import ScanError
+from ..core.errors import ScanError
 from ..kernels import dynamics as dynamics_kernels
 from ..kernels import scatter as scatter_kernels
 from ..kernels.grid import release_grid

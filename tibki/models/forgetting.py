@@ -3,7 +3,7 @@
 what moved away is unlearnt; it costs static detail (benchmarks/study_defaults.py)."""
 import numpy as np
 
-from ..errors import ScanError
+from ..core.errors import ScanError
 from ..kernels import dynamics as dynamics_kernels
 from .base import MapModel
 

@@ -5,7 +5,7 @@ error messages). open_dataset() picks one from the path, or from `fmt`.
 """
 from pathlib import Path
 
-from ..errors import ScanError
+from ..core.errors import ScanError
 from .bag import RosBag
 from .carmen import DEFAULT_NO_RETURN, CarmenLog
 from .kitti import KittiSequence, default_label_folder

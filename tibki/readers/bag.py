@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScanError
-from ..scan_input import file_coordinates
+from ..core.errors import ScanError
+from ..core.scan_input import file_coordinates
 from .poses import quaternion_matrix
 from .scan import Scan, ScanReader
 

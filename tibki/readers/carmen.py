@@ -30,7 +30,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import InputWarning, ScanError
+from ..core.errors import InputWarning, ScanError
 from .scan import Scan, ScanReader
 
 LASER_TAGS = ("FLASER", "RLASER")

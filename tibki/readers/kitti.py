@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..errors import ScanError
+from ..core.errors import ScanError
 from .pcd import natural_key
 from .poses import read_kitti_poses
 from .scan import Scan, ScanReader

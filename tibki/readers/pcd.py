@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputWarning, ScanError
-from ..scan_input import file_coordinates
+from ..core.errors import InputWarning, ScanError
+from ..core.scan_input import file_coordinates
 from .pcd_file import read_pcd, read_pcd_header, trailing_bytes_message
 from .poses import quaternion_matrix
 from .scan import Scan, ScanReader

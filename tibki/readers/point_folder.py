@@ -3,9 +3,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScanError
-from ..scan_input import file_coordinates
-from ..open3d_support import import_open3d
+from ..core.errors import ScanError
+from ..core.scan_input import file_coordinates
+from ..io.open3d_support import import_open3d
 from .pcd import natural_key
 from .poses import read_poses
 from .scan import Scan, ScanReader

@@ -3,7 +3,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScanError
+from ..core.errors import ScanError
 
 
 def quaternion_matrix(qw, qx, qy, qz) -> np.ndarray:

@@ -4,8 +4,8 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import TibkiError
-from ..scan_input import drop_sensor_origin, host_array
+from ..core.errors import TibkiError
+from ..core.scan_input import drop_sensor_origin, host_array
 
 
 @dataclass

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import TibkiError
+from ..core.errors import TibkiError
 from ..readers.scan import Scan
-from ..synthetic import lidar_directions
+from .synthetic import lidar_directions
 from .moving import DynamicWorld
 from .world import NUM_CLASSES
 

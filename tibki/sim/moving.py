@@ -19,7 +19,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import TibkiError
+from ..core.errors import TibkiError
 from .trajectory import pose_matrix
 from .world import CLASS_NAMES, Primitive, World
 
@@ -160,7 +160,7 @@ class DynamicWorld:
 
     def save(self, path) -> None:
         """Write the world as JSON, atomically."""
-        from ..fileio import atomic_write
+        from ..io.fileio import atomic_write
 
         text = self.to_json().encode()
         atomic_write(path, lambda handle: handle.write(text))

@@ -13,7 +13,7 @@ The host must have called ti.init (tibki.init, or the CLI): the library never do
 import numpy as np
 import taichi as ti
 
-from ..runtime import require_taichi
+from ..core.runtime import require_taichi
 
 BOX, CYLINDER, SPHERE = 0, 1, 2  # kind codes of the packed primitives, in the order of world.KINDS
 NO_HIT = -1.0  # distance the kernel writes for a ray that meets nothing

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import TibkiError
+from ..core.errors import TibkiError
 from .raycast import cast_rays, half_extents, pack_primitives
 
 CLASS_NAMES = ("free", "ground", "wall", "box", "pole", "sphere", "ramp")
@@ -166,7 +166,7 @@ class World:
 
     def save_mesh(self, path) -> None:
         """Write mesh() as a binary PLY, atomically."""
-        from ..fileio import atomic_write
+        from ..io.fileio import atomic_write
 
         data = self.mesh().export(file_type="ply")
         atomic_write(path, lambda handle: handle.write(data))
@@ -179,7 +179,7 @@ class World:
 
     def save(self, path) -> None:
         """Write the world as JSON, atomically."""
-        from ..fileio import atomic_write
+        from ..io.fileio import atomic_write
 
         text = self.to_json().encode()
         atomic_write(path, lambda handle: handle.write(text))

@@ -3,9 +3,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import atomic_write
+from ..io.fileio import atomic_write
 from ..readers.poses import matrix_quaternion
-from ..scan_input import apply_pose
+from ..core.scan_input import apply_pose
 
 
 def write_pcd(path, points, viewpoint, labels=None, encoding=None, flow=None) -> None:

@@ -1,12 +1,12 @@
-"""Exports of a map's observed voxels: CSV, PLY (numpy, tibki.ply), OctoMap .bt (pyoctomap), PNG (matplotlib)."""
+"""Exports of a map's observed voxels: CSV, PLY (numpy, tibki.io.ply), OctoMap .bt (pyoctomap), PNG (matplotlib)."""
 import importlib.util
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ExportError
+from ..core.errors import ExportError
 from .fileio import atomic_write, temp_path
-from .kernels.states import OCCUPIED, STATE_NAMES, UNKNOWN
+from ..kernels.states import OCCUPIED, STATE_NAMES, UNKNOWN
 from .ply import write_ply_points
 
 FORMATS = ("csv", "ply", "bt", "ot", "png")

@@ -4,7 +4,7 @@ open3d's Linux wheel links the system library libusb-1.0, which a bare machine l
 `import open3d` raises `ImportError: libusb-1.0.so.0 ...` although pip installed it. Nothing else
 in tibki needs open3d: the simulator casts rays in Taichi and PLY files are written with trimesh.
 """
-from .errors import TibkiError
+from ..core.errors import TibkiError
 
 SYSTEM_PACKAGE = "libusb-1.0-0"  # Debian / Ubuntu package of the library open3d's wheel links
 

@@ -12,15 +12,15 @@ import taichi as ti
 
 from .config import DEFAULT_EXTENT_AT_0_1, MapConfig
 from .errors import ExtentError, InputWarning, ScanError
-from .kernels import continuous as continuous_kernels
-from .kernels import extract as extract_kernels
-from .kernels import scatter as scatter_kernels
-from .kernels.binned_scatter import BinnedScatter
-from .kernels.grid import PoolFullError, release_grid
-from .kernels.pointer_memory import PointerMemoryError
-from .kernels.hashed import blocks_in_box, blocks_touched, unique_blocks
-from .kernels.storage import HashedPool, default_layout, layout_named, make_grid
-from .models import MapModels
+from ..kernels import continuous as continuous_kernels
+from ..kernels import extract as extract_kernels
+from ..kernels import scatter as scatter_kernels
+from ..kernels.binned_scatter import BinnedScatter
+from ..kernels.grid import PoolFullError, release_grid
+from ..kernels.pointer_memory import PointerMemoryError
+from ..kernels.hashed import blocks_in_box, blocks_touched, unique_blocks
+from ..kernels.storage import HashedPool, default_layout, layout_named, make_grid
+from ..models import MapModels
 from .runtime import budget_hint, cpu_threads, grid_budget, require_taichi, running_arch
 from .scan_input import apply_pose, as_flow, as_labels, as_origin, as_points
 from .training import InternalKernelError, ScanStats, TrainingBuilder, TrainingSet
@@ -571,7 +571,7 @@ class BKIMap:
 
     def save(self, path, progress=None) -> None:
         """Write the map to a versioned .npz file, atomically; progress(done, total, stage) as it goes."""
-        from .mapfile import save_counts
+        from ..io.mapfile import save_counts
 
         keys, counts = self.extract_counts()
         extra = self._models.state()
@@ -582,7 +582,7 @@ class BKIMap:
     def load(cls, path, progress=None) -> "BKIMap":
         """Read a map written by save() (Taichi must be initialised); progress(done, total, stage) as it goes."""
         from .errors import MapFileError
-        from .mapfile import read_map_file, refuse_duplicate_keys
+        from ..io.mapfile import read_map_file, refuse_duplicate_keys
 
         arrays = read_map_file(path, progress, check_duplicates=False)  # checked below, on the built map
         training = arrays.get("training_points"), arrays.get("training_labels")

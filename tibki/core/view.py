@@ -22,8 +22,8 @@ that use a view, so one view per map and kernel. A view must not outlive its map
 """
 import taichi as ti
 
-from .kernels.lookup import index_posterior, voxel_index
-from .kernels.states import FREE, OCCUPIED
+from ..kernels.lookup import index_posterior, voxel_index
+from ..kernels.states import FREE, OCCUPIED
 
 
 @ti.data_oriented

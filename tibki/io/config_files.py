@@ -19,8 +19,8 @@ Any other unknown name is still an error that lists the known ones.
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .config import ORIGINAL, MapConfig, read_yaml_mapping
-from .errors import ConfigError
+from ..core.config import ORIGINAL, MapConfig, read_yaml_mapping
+from ..core.errors import ConfigError
 
 # Keys of the original codes that steer their ROS nodes, octrees or dataset loops, with why tibki needs none.
 NOT_USED = {

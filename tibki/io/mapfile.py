@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import MapConfig
-from .errors import ConfigError, MapFileError
+from ..core.config import MapConfig
+from ..core.errors import ConfigError, MapFileError
 from .fileio import atomic_write
-from .kernels.keys import fits, pack_keys
+from ..kernels.keys import fits, pack_keys
 
 FORMAT_NAME = "tibki-map"
 FORMAT_VERSION = 1

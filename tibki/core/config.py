@@ -242,7 +242,7 @@ class MapConfig:
 
     def state_rule_vector(self) -> tuple:
         """(rule, free_thresh, occupied_thresh, var_thresh) as the kernels read it (kernels.states)."""
-        from .kernels.states import state_rule_vector
+        from ..kernels.states import state_rule_vector
 
         return state_rule_vector(self.resolved_state_rule, self.free_thresh, self.occupied_thresh, self.var_thresh)
 

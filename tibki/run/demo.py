@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import MapConfig
-from .evaluation import experiment
-from .evaluation.report import metrics_table
-from .evaluation.truth import world_truth
-from .fileio import write_json
+from ..core.config import MapConfig
+from ..evaluation import experiment
+from ..evaluation.report import metrics_table
+from ..evaluation.truth import world_truth
+from ..io.fileio import write_json
 
 
 @dataclass
@@ -26,7 +26,7 @@ class DemoSize:
     azimuths: int = 1024
 
 
-DYNAMIC_WORLD = "dynamic"  # the demo's world name for the street with traffic (tibki.demo_dynamic)
+DYNAMIC_WORLD = "dynamic"  # the demo's world name for the street with traffic (tibki.run.demo_dynamic)
 SLICE_HEIGHT = 1.0  # metres: the horizontal slice of topdown.png and variance.png
 SIZES = {"full": DemoSize(), "tiny": DemoSize(scans=3, beams=12, azimuths=240)}
 
@@ -43,14 +43,14 @@ def demo_configs(max_range: float, num_class: int) -> dict:
 def run_demo(outdir, size: str = "full", world_name: str = "default", seed: int = 0, octomap: bool = True,
              label_confusion: float = 0.1, echo=print) -> dict:
     """Simulate, fuse, score and write everything into outdir; returns the metrics dict (also metrics.json).
-    world_name "dynamic" runs the street with traffic instead (tibki.demo_dynamic)."""
+    world_name "dynamic" runs the street with traffic instead (tibki.run.demo_dynamic)."""
     if world_name == DYNAMIC_WORLD:
         from .demo_dynamic import run_dynamic_demo
 
         return run_dynamic_demo(outdir, size=size, seed=seed, octomap=octomap, echo=echo)
-    from . import sim
-    from .evaluation.plots import roc_figure, slices_figure
-    from .exports import to_ply
+    from .. import sim
+    from ..evaluation.plots import roc_figure, slices_figure
+    from ..io.exports import to_ply
 
     started = time.perf_counter()
     outdir = Path(outdir)

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import MapConfig
-from .fileio import write_json
+from ..core.config import MapConfig
+from ..io.fileio import write_json
 
 BKI, DBKI, FORGETTING = "bki", "d-bki", "forgetting"
 FORGET_HALF_LIFE = 2.0  # scans
@@ -47,10 +47,10 @@ def dynamic_demo_configs(max_range: float, num_class: int, moving_classes) -> di
 def run_dynamic_demo(outdir, size: str = "full", seed: int = 0, octomap: bool = True,
                      label_confusion: float = LABEL_CONFUSION, echo=print) -> dict:
     """Simulate the street, fuse, score and write into outdir; returns the summary (also metrics.json)."""
-    from . import sim
-    from .evaluation import experiment
-    from .evaluation.dynamic import score_dynamic
-    from .evaluation.report import dynamic_table
+    from .. import sim
+    from ..evaluation import experiment
+    from ..evaluation.dynamic import score_dynamic
+    from ..evaluation.report import dynamic_table
 
     started = time.perf_counter()
     outdir = Path(outdir)
@@ -106,10 +106,10 @@ def _topdown(runs, world, t: float, resolution: float, path) -> None:
     """The street from above at time t: per column of voxels between COLUMN_LO and COLUMN_HI metres
     (above the road, up to the cars' and pedestrians' tops), occupied (1) where any voxel of it is
     OCCUPIED, else free (0) where one is FREE; the truth at t beside each map."""
-    from .evaluation.compare import union_of
-    from .evaluation.dynamic import motion_truth
-    from .evaluation.plots import slices_figure
-    from .kernels.keys import pack_keys, unpack_keys
+    from ..evaluation.compare import union_of
+    from ..evaluation.dynamic import motion_truth
+    from ..evaluation.plots import slices_figure
+    from ..kernels.keys import pack_keys, unpack_keys
 
     z_lo, z_hi = int(np.floor(COLUMN_LO / resolution)), int(np.floor(COLUMN_HI / resolution))
     union = unpack_keys(union_of(pack_keys(run.scored.keys) for run in runs))
@@ -125,9 +125,9 @@ def _topdown(runs, world, t: float, resolution: float, path) -> None:
 def _columns(keys, state, z_lo: int, z_hi: int):
     """(keys at height z_lo, value) per (x, y) column of the voxels with z keys in [z_lo, z_hi]: 1 where
     one of them is OCCUPIED, else 0 where one is FREE; columns with neither are left out."""
-    from .evaluation.compare import union_of
-    from .evaluation.metrics import FREE, OCCUPIED
-    from .kernels.keys import pack_keys, unpack_keys
+    from ..evaluation.compare import union_of
+    from ..evaluation.metrics import FREE, OCCUPIED
+    from ..kernels.keys import pack_keys, unpack_keys
 
     keys, state = np.asarray(keys), np.asarray(state)
     pick = (keys[:, 2] >= z_lo) & (keys[:, 2] <= z_hi) & ((state == OCCUPIED) | (state == FREE))

@@ -3,7 +3,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels.posterior import LABEL, LABEL_PROB, LABEL_VAR, OBSERVED, PROB, STATE, VAR
+from ..kernels.posterior import LABEL, LABEL_PROB, LABEL_VAR, OBSERVED, PROB, STATE, VAR
 
 
 @dataclass

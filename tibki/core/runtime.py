@@ -40,7 +40,7 @@ def init(arch: str = "cpu", threads: int = 0, **kwargs) -> None:
 def pointer_snodes_supported() -> bool:
     """Whether the initialised backend has pointer SNodes (CPU and CUDA; not Vulkan, Metal, OpenGL)."""
     require_taichi()
-    from .kernels.grid import pointer_snodes_supported as backend_has_pointers
+    from ..kernels.grid import pointer_snodes_supported as backend_has_pointers
     return backend_has_pointers()
 
 
@@ -62,7 +62,7 @@ def grid_budget():
     """The kernels' GridBudget from the environment: TIBKI_MAX_TREES (pointer trees in a process,
     default 12), TIBKI_DENSE_BYTES (bytes of one dense window or hashed pool, default half the physical memory, at least 2 GiB) and
     TIBKI_POINTER_BYTES (Taichi's pointer memory in a process on the CPU, default 1.875 GiB)."""
-    from .kernels.grid import DEFAULT_BUDGET, GridBudget
+    from ..kernels.grid import DEFAULT_BUDGET, GridBudget
 
     return GridBudget(max_trees=int(os.environ.get("TIBKI_MAX_TREES", DEFAULT_BUDGET.max_trees)),
                       dense_bytes=int(float(os.environ.get("TIBKI_DENSE_BYTES", DEFAULT_BUDGET.dense_bytes))),

@@ -14,11 +14,11 @@ import numpy as np
 
 import taichi as ti
 
-from .kernels import downsample as ds_kernels
-from .kernels.grid import Grid, release_grid
-from .kernels.hashed import blocks_in_box, unique_blocks
-from .kernels.pointer_memory import PointerMemoryError
-from .kernels.storage import PointerGrid, make_grid
+from ..kernels import downsample as ds_kernels
+from ..kernels.grid import Grid, release_grid
+from ..kernels.hashed import blocks_in_box, unique_blocks
+from ..kernels.pointer_memory import PointerMemoryError
+from ..kernels.storage import PointerGrid, make_grid
 from .runtime import budget_hint, grid_budget
 
 
@@ -67,7 +67,7 @@ def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labe
     With values ((N, m), e.g. scene flow) a third result: their mean per cell, float32, over all the
     cell's points (as PCL's VoxelGrid averages every field). weights (N,) integers count each point
     that many times (the down-sampled free samples' origin)."""
-    from .kernels.keys import unique_rows
+    from ..kernels.keys import unique_rows
 
     if len(points) == 0:
         empty = np.empty((0, points.shape[1]), np.float32), np.empty(0, np.int32)

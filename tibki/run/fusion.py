@@ -15,11 +15,11 @@ from datetime import datetime
 from pathlib import Path
 from typing import Callable, Optional
 
-from . import pipeline
-from .config import MapConfig
-from .errors import TibkiError
-from .extent import dataset_origins, dropped_warning, fit_to_data
-from .models import scan_inputs
+from . import checkpoints, loop, outputs
+from ..core.config import MapConfig
+from ..core.errors import TibkiError
+from ..core.extent import dataset_origins, dropped_warning, fit_to_data
+from ..models import scan_inputs
 
 
 @dataclass
@@ -84,10 +84,10 @@ def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files
     wins) and overrides (MapConfig fields), in the reader's dimension; the selected scans; the map
     centred on them unless map_center / extent say otherwise; exports that fit the map; OUTDIR
     (default: a new folder under results/). Raises TibkiError naming what is wrong."""
-    from .config import preset as named_preset
-    from .config_files import layer_configs
-    from .exports import check_export
-    from .readers import detect_format, open_dataset
+    from ..core.config import preset as named_preset
+    from ..io.config_files import layer_configs
+    from ..io.exports import check_export
+    from ..readers import detect_format, open_dataset
 
     dataset = Path(dataset)
     fmt = fmt or detect_format(dataset)
@@ -148,22 +148,22 @@ def map_options(plan: RunPlan) -> dict:
     return options
 
 
-def run_source(plan: RunPlan) -> pipeline.RunSource:
+def run_source(plan: RunPlan) -> checkpoints.RunSource:
     """What the plan reads, as checkpoints and summary.json record it."""
-    return pipeline.RunSource(plan.dataset, plan.fmt, plan.reader, plan.indices, map_options(plan))
+    return checkpoints.RunSource(plan.dataset, plan.fmt, plan.reader, plan.indices, map_options(plan))
 
 
 @contextlib.contextmanager
 def claimed_outdir(plan: RunPlan, resume: bool = False, force: bool = False):
-    """OUTDIR made (or found writable) and locked for this run (pipeline.OutdirLock: a second run into it
+    """OUTDIR made (or found writable) and locked for this run (outputs.OutdirLock: a second run into it
     is refused at once). A run that resumes (and finds no checkpoint, as after a finished run) refuses
     (TibkiError naming the folder and what differs), unless `force`, a finished map there (summary.json
     present) that another dataset, selection, run option or configuration made, which it would
     overwrite; a run that does not resume replaces what OUTDIR holds, as asked."""
-    pipeline.make_outdir(plan.outdir)
-    with pipeline.OutdirLock(plan.outdir):
+    outputs.make_outdir(plan.outdir)
+    with outputs.OutdirLock(plan.outdir):
         if resume and not force:
-            differs = pipeline.finished_map_mismatch(plan.outdir, plan.config, run_source(plan))
+            differs = checkpoints.finished_map_mismatch(plan.outdir, plan.config, run_source(plan))
             if differs is not None:
                 raise TibkiError(f"{plan.outdir} holds a finished map {differs}; pass --force to overwrite it, "
                                  f"or choose another -o")
@@ -230,25 +230,25 @@ class FusionRun:
 
     def run(self) -> dict:
         """Fuse, write OUTDIR and return the summary; raises TibkiError when nothing could be fused."""
-        from .map import BKIMap
-        from .runtime import start_backend
+        from ..core.map import BKIMap
+        from ..core.runtime import start_backend
 
         plan, hooks = self.plan, self.hooks
-        pipeline.prepare_outdir(plan.outdir)
+        outputs.prepare_outdir(plan.outdir)
         running, note = start_backend(self.arch, self.threads)
         if note:
             hooks.warn(note)
         # No throwaway warm-up map: the first scan compiles (or, from Taichi's offline cache, loads) the
         # kernels it uses, and its time counts in seconds_fuse.
         source = run_source(plan)
-        resumed = pipeline.resume_checkpoint(plan.outdir, plan.config, source) if self.resume else None
+        resumed = checkpoints.resume_checkpoint(plan.outdir, plan.config, source) if self.resume else None
         if self.resume and resumed is None:
             hooks.echo(f"no checkpoint in {plan.outdir}: starting from the first scan")
-        bki_map, done, report = resumed or (BKIMap(plan.config), 0, pipeline.FuseReport())
+        bki_map, done, report = resumed or (BKIMap(plan.config), 0, loop.FuseReport())
 
         def checkpoint(position):
             if self.checkpoint_every and (done + position) % self.checkpoint_every == 0:
-                pipeline.save_checkpoint(plan.outdir, bki_map, done + position, report, source)
+                checkpoints.save_checkpoint(plan.outdir, bki_map, done + position, report, source)
 
         # an occupancy map takes every labelled hit as occupied: say so when nobody chose that
         labels_seen = LabelsSeen() if plan.config.num_class == 2 and not plan.num_class_given else None
@@ -259,10 +259,10 @@ class FusionRun:
                 (hooks.note or hooks.echo)(note)
             finish(plan, report, hooks)
             save_map(bki_map, plan.outdir / "map.npz", hooks)
-            summary = pipeline.write_run_outputs(plan.outdir, bki_map, plan.config, report, plan.exports,
+            summary = outputs.write_run_outputs(plan.outdir, bki_map, plan.config, report, plan.exports,
                                                  plan.outdir / "map.npz", plan.started, **run_fields(plan),
                                                  arch=running, arch_requested=self.arch, threads=self.threads)
-            pipeline.clear_checkpoint(plan.outdir)
+            checkpoints.clear_checkpoint(plan.outdir)
         finally:
             bki_map.destroy()
         hooks.echo(f"{report.scans_fused} scans, {report.points_in} points → {summary['voxels']} voxels "
@@ -272,11 +272,11 @@ class FusionRun:
     def _fuse(self, bki_map, indices, report, checkpoint, done, observe=None) -> None:
         plan, hooks = self.plan, self.hooks
         if hooks.progress is None:
-            pipeline.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error, None, checkpoint, warn=hooks.warn,
+            loop.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error, None, checkpoint, warn=hooks.warn,
                                 observe=observe)
             return
         with hooks.progress(len(plan.indices), done) as advance:
-            pipeline.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error,
+            loop.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error,
                                 lambda index, stats: advance(index, stats, report), checkpoint, warn=hooks.warn,
                                 observe=observe)
 
@@ -286,7 +286,7 @@ def finish(plan: RunPlan, report, hooks: RunHooks, what: str = "no map written")
     dropped = dropped_warning(report.points_in, report.points_dropped["out_of_extent"], plan.config)
     if dropped:
         hooks.warn(dropped)
-    empty = pipeline.nothing_fused(report, len(plan.indices))
+    empty = loop.nothing_fused(report, len(plan.indices))
     if empty is not None:
         raise TibkiError(f"{empty}; {what}" if what else empty)
 

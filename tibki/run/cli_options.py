@@ -8,8 +8,8 @@ from typing import Optional
 
 import typer
 
-from .config import MapConfig
-from .errors import ConfigError
+from ..core.config import MapConfig
+from ..core.errors import ConfigError
 
 # Fields the command line does not take: a dataset's reader says its dimension.
 NOT_OPTIONS = ("dim",)

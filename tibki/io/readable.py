@@ -5,8 +5,8 @@ code that only reads a map should take a ReadableMap.
 """
 from typing import Protocol, runtime_checkable
 
-from .config import MapConfig
-from .voxels import Posterior, VoxelTable
+from ..core.config import MapConfig
+from ..core.voxels import Posterior, VoxelTable
 
 
 @runtime_checkable

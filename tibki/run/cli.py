@@ -9,8 +9,8 @@ from typing import Optional
 
 import typer
 
-from tibki.cli_options import config_overrides, with_config_options
-from tibki.errors import TibkiError
+from tibki.run.cli_options import config_overrides, with_config_options
+from tibki.core.errors import TibkiError
 
 app = typer.Typer(help="Continuous occupancy and semantic mapping by Bayesian kernel inference.",
                   no_args_is_help=True, add_completion=False)
@@ -80,7 +80,7 @@ def _check_threads(threads: int) -> None:
 
 def _start_taichi(arch: str, threads: int) -> str:
     """Taichi on `arch` (runtime.start_backend); its note, if any, as a warning line."""
-    from tibki.runtime import start_backend
+    from tibki.core.runtime import start_backend
 
     _check_threads(threads)
     running, note = start_backend(arch, threads)
@@ -132,7 +132,7 @@ def fuse(
     (written last: a run that did not finish leaves none). Every map parameter has its option
     (Parameters); the map is centred on the scans unless --map-center / --extent say otherwise.
     OUTDIR is locked while the run lasts: a second run into it is refused."""
-    from tibki.fusion import FusionRun, RunHooks, claimed_outdir, plan_run
+    from tibki.run.fusion import FusionRun, RunHooks, claimed_outdir, plan_run
 
     _show_warnings_as_lines()
     _check_threads(threads)
@@ -149,7 +149,7 @@ def fuse(
                     [e for e in export.split(",") if e], on_error.value)
     for line in plan.notes:
         typer.echo(line, err=True)
-    from tibki.fileio import with_progress_line
+    from tibki.io.fileio import with_progress_line
 
     hooks = RunHooks(echo=typer.echo, warn=_warn, progress=_progress_bar if progress else None,
                      with_progress=with_progress_line, note=lambda line: typer.echo(line, err=True))
@@ -189,7 +189,7 @@ def info(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tiled
     import numpy as np
 
     from tibki.distributed.tiled import TiledMap, is_tiled
-    from tibki.mapfile import read_map_file, refuse_bad_counts
+    from tibki.io.mapfile import read_map_file, refuse_bad_counts
 
     if is_tiled(map_file):
         tiled = TiledMap(map_file)
@@ -237,7 +237,7 @@ def export_command(map_file: Path = typer.Argument(...),
                    color_by: str = typer.Option("height", help="PLY colours: height, class or variance"),
                    arch: str = typer.Option("cpu", help=ARCH_HELP), threads: int = typer.Option(0)) -> None:
     """Export a map file as CSV, PLY, OctoMap .bt or PNG."""
-    from tibki.exports import check_export, export_map
+    from tibki.io.exports import check_export, export_map
 
     check_export(to)
     if output.is_dir():
@@ -255,7 +255,7 @@ def _open_map(path: Path):
     """A BKIMap from a map file, or a TiledMap from a manifest (both have extract, query, destroy)."""
     import tibki
     from tibki.distributed.tiled import TiledMap, is_tiled
-    from tibki.fileio import with_progress_line
+    from tibki.io.fileio import with_progress_line
 
     if is_tiled(path):
         return TiledMap(path)
@@ -270,7 +270,7 @@ def query(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tile
     """The posterior of the voxel at each point: x,y,z,prob,var,state,class,observed."""
     import numpy as np
 
-    from tibki.exports import query_csv
+    from tibki.io.exports import query_csv
 
     _start_taichi(arch, threads)
     try:
@@ -287,7 +287,7 @@ def query(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tile
     if output is None:
         typer.echo(text.rstrip())
     else:
-        from tibki.fileio import atomic_write
+        from tibki.io.fileio import atomic_write
 
         atomic_write(output, lambda handle: handle.write(text.encode()))
         typer.echo(f"wrote {output}")
@@ -304,7 +304,7 @@ def demo(outdir: Path = typer.Option(Path("results/demo"), "-o", "--outdir"),
          arch: str = typer.Option("cpu", help=ARCH_HELP)) -> None:
     """Simulate a drive through a procedural world, fuse it with tibki and its baselines, and score the maps
     (--world dynamic: a street with moving cars and pedestrians, scored on ghosts and moving objects too)."""
-    from tibki.demo import DYNAMIC_WORLD, SIZES, run_demo
+    from tibki.run.demo import DYNAMIC_WORLD, SIZES, run_demo
     from tibki.sim import WORLDS
 
     if size not in SIZES:
@@ -339,7 +339,7 @@ def eval_command(maps: list[Path] = typer.Argument(..., help="tibki map .npz fil
         _fail(one_line(exc))
     typer.echo(format_results(results))
     if output is not None:
-        from tibki.fileio import write_json
+        from tibki.io.fileio import write_json
 
         write_json(output, results)
         typer.echo(f"wrote {output}")
