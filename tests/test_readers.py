@@ -500,3 +500,37 @@ def test_cli_counts_sensor_origin_returns(tmp_path, rng):
     assert result.exit_code == 0, result.output
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["points_in"] == 600 and summary["points_dropped"]["sensor_origin"] == 25
+
+
+def test_the_reader_registry_detects_opens_and_documents_every_format(tmp_path, monkeypatch):
+    """READERS is what detect_format tries, what open_dataset opens, and what `tibki fuse --help` lists;
+    a format added as one ReaderFormat line is found by all three."""
+    import subprocess
+    import sys
+
+    import tibki.readers as readers
+    from conftest import CHILD_CWD
+    from tibki.readers import READERS, ReaderFormat, detect_format, formats_taking, open_dataset
+
+    assert set(READERS) == {"pcd", "kitti", "semantickitti", "carmen", "bag", "points"}
+    assert formats_taking("poses") == "points" and formats_taking("no_return") == "carmen"
+    assert formats_taking("labels") == "semantickitti"
+    help_text = subprocess.run([sys.executable, "-m", "tibki", "fuse", "--help"], cwd=CHILD_CWD, capture_output=True,
+                               text=True, env={**__import__("os").environ, "COLUMNS": "400"}).stdout
+    assert all(f"{name}: " in help_text for name in READERS), help_text
+
+    class Lines:
+        """One scan per line of a .xyz file: x y z triples, sensor at the origin."""
+
+        def __init__(self, path, scale=1.0):
+            self.path, self.scale = path, scale
+
+    folder = tmp_path / "lines"
+    folder.mkdir()
+    (folder / "a.xyz").write_text("1 2 3\n")
+    monkeypatch.setattr(readers, "Lines", Lines, raising=False)
+    monkeypatch.setitem(READERS, "xyz", ReaderFormat("xyz", "xyz lines", "Lines",
+                                                      lambda p: p.is_dir() and any(p.glob("*.xyz")), ("scale",)))
+    assert detect_format(folder) == "xyz"
+    reader = open_dataset(folder, scale=2.0, poses="ignored: points only")
+    assert isinstance(reader, Lines) and reader.scale == 2.0

@@ -11,6 +11,7 @@ import typer
 
 from tibki.run.cli_options import config_overrides, with_config_options
 from tibki.core.errors import TibkiError
+from tibki.readers import formats_help, formats_taking
 
 app = typer.Typer(help="Continuous occupancy and semantic mapping by Bayesian kernel inference.",
                   no_args_is_help=True, add_completion=False)
@@ -98,14 +99,15 @@ def fuse(
                                                 "repeatable, later files win (e.g. semantic_bki.yaml, then the "
                                                 "dataset's yaml, as the original launch files layer them)"),
     preset: Optional[str] = typer.Option(None, help="a named parameter set, e.g. la3dm_sim_structured"),
-    fmt: Optional[str] = typer.Option(None, "--format", help="pcd, kitti, semantickitti, carmen, bag, points"),
-    label_map: Optional[Path] = typer.Option(None, help="SemanticKITTI label-map YAML (learning_map)"),
-    labels: Optional[str] = typer.Option(None, help="SemanticKITTI label folder: labels or predictions"),
-    poses: Optional[Path] = typer.Option(None, help="poses file of a PLY/NPY folder (KITTI or TUM)"),
+    fmt: Optional[str] = typer.Option(None, "--format", help=f"the dataset's format (default: detected) — "
+                                                             f"{formats_help()}"),
+    label_map: Optional[Path] = typer.Option(None, help=f"label-map YAML (learning_map) [{formats_taking('label_map')}]"),
+    labels: Optional[str] = typer.Option(None, help=f"label folder: labels or predictions [{formats_taking('labels')}]"),
+    poses: Optional[Path] = typer.Option(None, help=f"poses file (KITTI or TUM rows) [{formats_taking('poses')}]"),
     no_return: Optional[str] = typer.Option(None, "--no-return",
-                                            help="CARMEN beams without a return: skip (default), free (free "
-                                                 "space up to the no-return range, cut at max-range) or "
-                                                 "free:<metres>"),
+                                            help="beams without a return: skip (default), free (free space up to "
+                                                 "the no-return range, cut at max-range) or free:<metres> "
+                                                 f"[{formats_taking('no_return')}]"),
     scans: Optional[str] = typer.Option(None, help="range START:STOP of scans to fuse"),
     stride: int = typer.Option(1, help="fuse every n-th scan"),
     arch: str = typer.Option("cpu", help=ARCH_HELP),
