@@ -25,6 +25,7 @@ import numpy as np
 import taichi as ti
 
 from .posterior import channel_index
+from .scatter import Labels, Points, cell_and_fraction, row_range
 from .sparse_kernel import sparse_kernel_unit
 
 # Taichi 1.7.4's CPU range-for hands its threads 512 consecutive iterations at a time (measured: a
@@ -45,8 +46,7 @@ BAD_BIN, BAD_ORDER, BAD_BIN_NUMBER, BAD_POINT, BAD_LABEL, BAD_BOX, BAD_GRID, BAD
 BAD_NAMES = ("point outside the bins", "bin overfull", "bin number", "point number", "label",
              "ball outside its buffer", "voxel outside the grid", "block without a slot", "scratch array shape")
 
-Points = ti.types.ndarray(dtype=ti.f32, ndim=2)
-Ints = ti.types.ndarray(dtype=ti.i32, ndim=1)
+Ints = Labels  # (N,) int32
 
 
 def box_geometry(radius_vox: float) -> tuple:
@@ -72,7 +72,7 @@ def _bin_of_point(points: ti.template(), n, inv_res, key_lo: ti.template(), bin_
     """Row-major number of the bin of points[n] in the bin box, −1 outside it."""
     b = 0
     for a in ti.static(range(dim)):
-        cell = ti.cast(ti.floor(ti.cast(points[n, a], ti.f64) * inv_res), ti.i32) - key_lo[a]
+        cell = cell_and_fraction(points[n, a], inv_res)[0] - key_lo[a]
         k = -1
         if cell >= 0:
             k = cell // bin_edge - bin_lo[a]
@@ -316,10 +316,9 @@ def binned_kernel(width: int):
                         frac = ti.Vector([0.0] * dim, ti.f32)
                         fits = True
                         for a in ti.static(range(dim)):  # as scatter_ball: the voxel and the fraction in f64
-                            q = ti.cast(points[n, a], ti.f64) * inv_res
-                            cell = ti.cast(ti.floor(q), ti.i32)
-                            frac[a] = ti.cast(q - cell, ti.f32)
-                            offset[a] = ti.cast(ti.ceil(frac[a] - 0.5 - radius_vox), ti.i32)
+                            cell, f = cell_and_fraction(points[n, a], inv_res)
+                            frac[a] = f
+                            offset[a] = row_range(f, radius_vox)[0]
                             first[a] = cell - key_lo[a] + offset[a] - corner[a]
                             fits = fits and first[a] >= 0 and first[a] + width <= side
                         if not fits:  # not in this bin after all: the bin was computed elsewhere

@@ -19,14 +19,15 @@ Keys = ti.types.ndarray(dtype=ti.i32, ndim=1)  # (dim,)
 
 
 @ti.func
-def _cell_and_fraction(x, inv_res):
+def cell_and_fraction(x, inv_res):
+    """The voxel floor(x·inv_res) of a coordinate and x's fraction within it, computed in f64."""
     q = ti.cast(x, ti.f64) * inv_res
     cell = ti.cast(ti.floor(q), ti.i32)
     return cell, ti.cast(q - cell, ti.f32)
 
 
 @ti.func
-def _row_range(frac, radius):
+def row_range(frac, radius):
     """Offsets o with |o + 0.5 − frac| ≤ radius, as [first, last]."""
     return ti.cast(ti.ceil(frac - 0.5 - radius), ti.i32), ti.cast(ti.floor(frac - 0.5 + radius), ti.i32)
 
@@ -67,22 +68,22 @@ def ball_scatter(deposit, reads_values: bool = False):
         for n in range(points.shape[0]):
             c = labels[n]
             value = values[n] if ti.static(reads_values) else 0.0
-            ix, fx = _cell_and_fraction(points[n, 0], inv_res)
-            iy, fy = _cell_and_fraction(points[n, 1], inv_res)
+            ix, fx = cell_and_fraction(points[n, 0], inv_res)
+            iy, fy = cell_and_fraction(points[n, 1], inv_res)
             ix -= key_lo[0]
             iy -= key_lo[1]
             iz, fz = 0, ti.cast(0.0, ti.f32)
             if ti.static(dim == 3):
-                iz, fz = _cell_and_fraction(points[n, 2], inv_res)
+                iz, fz = cell_and_fraction(points[n, 2], inv_res)
                 iz -= key_lo[2]
-            x0, x1 = _row_range(fx, radius_vox)
-            lo = _ball_corner(ix + x0, iy + _row_range(fy, radius_vox)[0], iz + _row_range(fz, radius_vox)[0], dim)
+            x0, x1 = row_range(fx, radius_vox)
+            lo = _ball_corner(ix + x0, iy + row_range(fy, radius_vox)[0], iz + row_range(fz, radius_vox)[0], dim)
             near = address.near(lo)
             for oi in range(x0, x1 + 1):
                 dx = oi + 0.5 - fx
                 ry2 = ell2 - dx * dx
                 if ry2 > 0.0:
-                    y0, y1 = _row_range(fy, ti.sqrt(ry2))
+                    y0, y1 = row_range(fy, ti.sqrt(ry2))
                     for oj in range(y0, y1 + 1):
                         dy = oj + 0.5 - fy
                         if ti.static(dim == 2):
@@ -93,7 +94,7 @@ def ball_scatter(deposit, reads_values: bool = False):
                         else:
                             rz2 = ry2 - dy * dy
                             if rz2 > 0.0:
-                                z0, z1 = _row_range(fz, ti.sqrt(rz2))
+                                z0, z1 = row_range(fz, ti.sqrt(rz2))
                                 for ok in range(z0, z1 + 1):
                                     dz = ok + 0.5 - fz
                                     d2 = dx * dx + dy * dy + dz * dz

@@ -27,11 +27,19 @@ _SUBPACKAGES = ("core", "models", "readers", "io", "run", "sim", "evaluation", "
 __all__ = sorted(_EXPORTS)
 
 
+def import_lazily(package: str, names: dict, name: str, into: dict):
+    """A package's module __getattr__ for names imported on first use: names[name] is the module
+    (relative to package) that defines it; the value is kept in the package's globals `into`."""
+    if name not in names:
+        raise AttributeError(f"module {package!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{package}.{names[name]}"), name)
+    into[name] = value
+    return value
+
+
 def __getattr__(name):
     if name in _EXPORTS:
-        value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-        globals()[name] = value
-        return value
+        return import_lazily(__name__, _EXPORTS, name, globals())
     if name in _SUBPACKAGES:
         return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

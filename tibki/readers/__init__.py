@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from .. import import_lazily
 from ..core.errors import ScanError
 
 # name → the module of this package that defines it (imported on first use, see __getattr__)
@@ -28,11 +29,7 @@ def _named(name: str):
 
 
 def __getattr__(name):
-    if name in _LAZY:
-        value = getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return import_lazily(__name__, _LAZY, name, globals())
 
 __all__ = ["Scan", "PcdFolder", "KittiSequence", "CarmenLog", "RosBag", "PointFolder", "FORMATS", "READERS",
            "ReaderFormat", "detect_format", "open_dataset", "formats_help", "formats_taking"]
