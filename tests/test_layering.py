@@ -42,3 +42,18 @@ def test_every_subpackage_is_installed():
     found = {"tibki." + ".".join(p.parent.relative_to(root / "tibki").parts) if p.parent != root / "tibki" else "tibki"
              for p in (root / "tibki").rglob("__init__.py")}
     assert found | {"tibki.kernels"} == listed
+
+
+def test_the_former_module_paths_still_import():
+    """Scripts written against the flat layout (../shared's cpu_limit tool imports tibki.synthetic) keep
+    working: a former path is the module now at its place; tibki.pipeline holds its three parts' names."""
+    code = ("import tibki.synthetic, tibki.sim.synthetic, tibki.map, tibki.core.map, tibki.mapfile, tibki.io.mapfile\n"
+            "from tibki.pipeline import warm_up, RunSource, OutdirLock\n"
+            "from tibki.run import loop, checkpoints, outputs\n"
+            "from tibki.cli import app\n"
+            "assert tibki.synthetic is tibki.sim.synthetic and tibki.map is tibki.core.map\n"
+            "assert tibki.mapfile is tibki.io.mapfile\n"
+            "assert (warm_up, RunSource, OutdirLock) == (loop.warm_up, checkpoints.RunSource, outputs.OutdirLock)\n"
+            "import tibki\nassert set(tibki.FORMER_MODULES) >= {'synthetic', 'map', 'training', 'pipeline', 'cli'}")
+    result = subprocess.run([sys.executable, "-c", code], cwd=CHILD_CWD, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr

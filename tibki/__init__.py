@@ -4,6 +4,10 @@ Names are imported on first use, so `import tibki` (and `tibki --help`) does not
 Taichi's import until a map, kernel or reader is needed.
 """
 import importlib
+import importlib.abc
+import importlib.util
+import sys
+import types
 
 __version__ = "0.1.0"
 
@@ -25,6 +29,47 @@ _EXPORTS = {
 _SUBPACKAGES = ("core", "models", "readers", "io", "run", "sim", "evaluation", "distributed")
 
 __all__ = sorted(_EXPORTS)
+
+
+# Where the modules of the flat layout (before 2026-12-18) are now: `import tibki.synthetic` and the like keep
+# working (scripts, ../shared's tools), as the same module objects; tibki.pipeline is its three parts in one.
+FORMER_MODULES = {
+    "map": "core.map", "training": "core.training", "config": "core.config", "voxels": "core.voxels",
+    "extent": "core.extent", "scan_input": "core.scan_input", "runtime": "core.runtime", "errors": "core.errors",
+    "view": "core.view", "oracle": "core.oracle", "mapfile": "io.mapfile", "exports": "io.exports",
+    "ply": "io.ply", "fileio": "io.fileio", "open3d_support": "io.open3d_support", "readable": "io.readable",
+    "config_files": "io.config_files", "cli": "run.cli", "cli_options": "run.cli_options", "fusion": "run.fusion",
+    "demo": "run.demo", "demo_dynamic": "run.demo_dynamic", "synthetic": "sim.synthetic",
+    "pipeline": ("run.loop", "run.outputs", "run.checkpoints"),
+}
+
+
+class _FormerModulePaths(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Imports tibki.<former name> as the module now at its place (FORMER_MODULES)."""
+
+    def find_spec(self, fullname, path=None, target=None):
+        """A spec for a former module path of tibki, else None (the other finders' turn)."""
+        package, _, name = fullname.partition(".")
+        if package == __name__ and name in FORMER_MODULES:
+            return importlib.util.spec_from_loader(fullname, self)
+        return None
+
+    def create_module(self, spec):
+        """The module now at the former path (its parts' names in one new module, for a split one)."""
+        places = FORMER_MODULES[spec.name.partition(".")[2]]
+        if isinstance(places, str):
+            return importlib.import_module(f"{__name__}.{places}")
+        merged = types.ModuleType(spec.name, f"tibki's former module, now {', '.join(places)}")
+        for place in places:
+            module = importlib.import_module(f"{__name__}.{place}")
+            merged.__dict__.update({k: v for k, v in vars(module).items() if not k.startswith("__")})
+        return merged
+
+    def exec_module(self, module):
+        """Nothing to run: the module was imported at its new place."""
+
+
+sys.meta_path.append(_FormerModulePaths())
 
 
 def import_lazily(package: str, names: dict, name: str, into: dict):
