@@ -435,3 +435,34 @@ def test_python_dash_m_tibki_is_the_command(tmp_path):
     run = subprocess.run([sys.executable, "-m", "tibki", "fuse", "--help"], capture_output=True, text=True,
                          timeout=120, cwd=tmp_path)
     assert run.returncode == 0 and "--chunk-size" in run.stdout
+
+
+def test_query_reads_the_exports_own_csv_and_plain_text(tmp_path, make_map, rng):
+    """tibki query takes what tibki export --to csv writes (a header, commas, text columns), comma- or
+    whitespace-separated numbers, and the .npy of the same points, with the same answers; a row that is
+    not numbers is named in one line (not numpy's advice)."""
+    m = make_map(MapConfig(resolution=0.2, ell=0.4))
+    m.insert_scan(rng.uniform(-2, 2, (400, 3)).astype(np.float32), origin=[0, 0, 0])
+    m.save(tmp_path / "m.npz")
+    assert runner.invoke(app, ["export", str(tmp_path / "m.npz"), "--to", "csv", "-o",
+                               str(tmp_path / "m.csv")]).exit_code == 0
+    centers = np.loadtxt(tmp_path / "m.csv", delimiter=",", skiprows=1, usecols=(0, 1, 2), ndmin=2)
+    np.save(tmp_path / "q.npy", centers)
+    np.savetxt(tmp_path / "q.txt", centers, header="query points")  # '# query points', then x y z
+    np.savetxt(tmp_path / "q_commas.txt", centers, delimiter=",")
+    answers = {}
+    for name in ("m.csv", "q.npy", "q.txt", "q_commas.txt"):
+        result = runner.invoke(app, ["query", str(tmp_path / "m.npz"), "--points", str(tmp_path / name)])
+        assert result.exit_code == 0, (name, result.output)
+        answers[name] = result.output.strip().splitlines()
+    assert len(answers["m.csv"]) == len(centers) + 1
+    assert answers["m.csv"] == answers["q.npy"] == answers["q.txt"] == answers["q_commas.txt"]
+    exported = (tmp_path / "m.csv").read_text().strip().splitlines()[1:]  # x,y,z,prob,var,state,class
+    assert [a.rsplit(",", 1)[0] for a in answers["m.csv"][1:]] == exported  # the same posterior, and observed
+    (tmp_path / "bad.csv").write_text("x,y,z\n1,2,3\n4,five,6\n")
+    result = runner.invoke(app, ["query", str(tmp_path / "m.npz"), "--points", str(tmp_path / "bad.csv")])
+    assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
+    assert "row 3" in result.output and "usecols" not in result.output
+    (tmp_path / "named.csv").write_text("a,b\n1,2\n")
+    result = runner.invoke(app, ["query", str(tmp_path / "m.npz"), "--points", str(tmp_path / "named.csv")])
+    assert result.exit_code == 2 and "no column 'x'" in result.output, result.output

@@ -213,6 +213,37 @@ def test_point_folder_with_poses(tmp_path, rng, layout):
         assert folder[1].timestamp == 1.5
 
 
+def test_a_bare_folder_of_kitti_bin_scans_is_a_point_folder(tmp_path, rng):
+    """KITTI .bin scans (float32 x y z intensity) in a folder of their own are read as sensor-frame scans
+    with the folder's poses file or --poses; without one, one line says how to give it."""
+    from tibki.readers import PointFolder, detect_format, open_dataset
+
+    scans = [rng.uniform(-20, 20, (n, 4)).astype(np.float32) for n in (50, 70)]
+    for i, scan in enumerate(scans):
+        scan.tofile(tmp_path / f"{i:06d}.bin")
+    assert detect_format(tmp_path) == "points"
+    with pytest.raises(ScanError, match="needs a poses file.*--poses FILE"):
+        open_dataset(tmp_path)
+    rows = np.tile(np.eye(4)[:3].reshape(-1), (2, 1))
+    rows[1, 3] = 7.0
+    np.savetxt(tmp_path.parent / "odometry.txt", rows)
+    folder = open_dataset(tmp_path, poses=tmp_path.parent / "odometry.txt")
+    assert isinstance(folder, PointFolder) and len(folder) == 2
+    np.testing.assert_array_equal(folder[1].points, scans[1][:, :3].astype(np.float64))
+    np.testing.assert_allclose(folder[1].origin, [7.0, 0, 0])
+
+
+def test_a_kitti_sequence_without_calib_says_what_calib_is_for(tmp_path, rng):
+    from tibki.readers import KittiSequence
+
+    (tmp_path / "velodyne").mkdir()
+    rng.random((10, 4)).astype(np.float32).tofile(tmp_path / "velodyne" / "000000.bin")
+    np.savetxt(tmp_path / "poses.txt", [np.eye(4)[:3].reshape(-1)])
+    with pytest.raises(ScanError, match=r"has no calib.txt: its Tr row") as caught:
+        KittiSequence(tmp_path)
+    assert "Errno" not in str(caught.value) and "--format points --poses" in str(caught.value)
+
+
 def test_ply_folder(tmp_path, rng):
     from tibki.readers import PointFolder
     from without_open3d import open3d_or_skip

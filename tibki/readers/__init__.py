@@ -87,8 +87,8 @@ READERS = {f.name: f for f in (
                  ("no_return", "on_bad_record"), (("no_return", lambda p: _named("DEFAULT_NO_RETURN")),)),
     ReaderFormat("pcd", "a folder of PCD scans, each with its VIEWPOINT (BGKOctoMap's layout)", "PcdFolder",
                  lambda p: ".pcd" in _suffixes(p)),
-    ReaderFormat("points", "a folder of PLY or NPY scans in the sensor frame with a poses file (KITTI or TUM)",
-                 "PointFolder", lambda p: bool(_suffixes(p) & {".ply", ".npy"}), ("poses",)),
+    ReaderFormat("points", "a folder of PLY, NPY or KITTI .bin scans in the sensor frame with a poses file "
+                 "(KITTI or TUM)", "PointFolder", lambda p: bool(_suffixes(p) & {".ply", ".npy", ".bin"}), ("poses",)),
 )}
 FORMATS = tuple(READERS)
 

@@ -42,7 +42,7 @@ def read_calib_tr(path) -> np.ndarray:
                 tr[:3, :4] = values.reshape(3, 4)
                 return tr
     except OSError as exc:
-        raise ScanError(f"cannot read calib file '{path}': {exc}") from None
+        raise ScanError(f"cannot read calib file '{path}': {exc.strerror or exc}") from None
     raise ScanError(f"calib file '{path}' has no Tr row")
 
 
@@ -123,6 +123,10 @@ class KittiSequence(ScanReader):
         camera_poses = read_kitti_poses(poses_path)
         if len(camera_poses) < len(self.files):
             raise ScanError(f"'{poses_path}' has {len(camera_poses)} poses for {len(self.files)} scans")
+        if not (self.folder / "calib.txt").is_file():
+            raise ScanError(f"KITTI sequence '{self.folder}' has no calib.txt: its Tr row (LiDAR to camera) turns "
+                            f"the camera poses of {poses_path.name} into LiDAR poses. Give the sequence's calib.txt, "
+                            f"or read velodyne/ as a folder of scans with LiDAR poses (--format points --poses FILE)")
         tr = read_calib_tr(self.folder / "calib.txt")
         self.poses = np.linalg.inv(tr) @ camera_poses @ tr
         self.labels = labels

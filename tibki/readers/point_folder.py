@@ -1,4 +1,4 @@
-"""Folders of PLY or NPY scans in the sensor frame, with a poses file (KITTI or TUM layout)."""
+"""Folders of PLY, NPY or KITTI .bin scans in the sensor frame, with a poses file (KITTI or TUM layout)."""
 from pathlib import Path
 
 import numpy as np
@@ -6,15 +6,17 @@ import numpy as np
 from ..core.errors import ScanError
 from ..core.scan_input import file_coordinates
 from ..io.open3d_support import import_open3d
+from .kitti import read_velodyne_bin
 from .pcd import natural_key
 from .poses import read_poses
 from .scan import Scan, ScanReader
 
-SUFFIXES = (".ply", ".npy")
+SUFFIXES = (".ply", ".npy", ".bin")  # .bin: KITTI's velodyne scans, float32 x y z intensity
 
 
 class PointFolder(ScanReader):
-    """*.ply or *.npy scans (N×3 or N×4 with a label column) in natural order, one pose each."""
+    """*.ply, *.npy (N×3 or N×4 with a label column) or KITTI *.bin scans in natural order, one pose each
+    (sensor to world, the poses file's rows in order)."""
 
     def __init__(self, folder, poses=None):
         self.folder = Path(folder)
@@ -22,10 +24,11 @@ class PointFolder(ScanReader):
             raise ScanError(f"scan folder '{self.folder}' does not exist")
         self.files = sorted((p for p in self.folder.iterdir() if p.suffix in SUFFIXES), key=natural_key)
         if not self.files:
-            raise ScanError(f"scan folder '{self.folder}' holds no .ply or .npy scans")
+            raise ScanError(f"scan folder '{self.folder}' holds no .ply, .npy or .bin scans")
         poses_path = Path(poses) if poses else self.folder / "poses.txt"
         if not poses_path.is_file():
-            raise ScanError(f"scan folder '{self.folder}' needs a poses file (poses.txt, KITTI or TUM layout)")
+            raise ScanError(f"scan folder '{self.folder}' needs a poses file, and '{poses_path}' does not exist: give "
+                            f"one with --poses FILE (a sensor-to-world pose per scan, KITTI 3 × 4 rows or TUM lines)")
         self.poses, self.timestamps = read_poses(poses_path)
         self.has_timestamps = self.timestamps is not None  # a TUM pose file has them
         if len(self.poses) < len(self.files):
@@ -41,6 +44,8 @@ class PointFolder(ScanReader):
                     raise ScanError(f"NPY scan '{path}' must be N×3 or N×4 (x y z [label]), got {data.shape}")
                 points = file_coordinates(data[:, :3])
                 labels = data[:, 3].astype(np.int64) if data.shape[1] == 4 else None
+            elif path.suffix == ".bin":
+                points = read_velodyne_bin(path).astype(np.float64)
             else:
                 o3d = import_open3d("PLY scans")
 

@@ -266,17 +266,19 @@ def _open_map(path: Path):
 
 @command()
 def query(map_file: Path = typer.Argument(..., help="a tibki map .npz, or a tiled map's manifest.json / folder"),
-          points: Path = typer.Option(..., help="points to query: .npy or text (x y [z] per row)"),
+          points: Path = typer.Option(..., help="points to query: .npy, or text of x y [z] per row (whitespace "
+                                                "or commas; a header row naming x, y, z, as the export's CSV has)"),
           output: Optional[Path] = typer.Option(None, "-o", "--output", help="CSV of the answers (default: print)"),
           arch: str = typer.Option("cpu", help=ARCH_HELP), threads: int = typer.Option(0)) -> None:
     """The posterior of the voxel at each point: x,y,z,prob,var,state,class,observed."""
     import numpy as np
 
     from tibki.io.exports import query_csv
+    from tibki.io.query_points import read_query_points
 
     _start_taichi(arch, threads)
     try:
-        xyz = np.load(points) if points.suffix == ".npy" else np.loadtxt(points, ndmin=2, delimiter=None)
+        xyz = read_query_points(points)
     except (OSError, ValueError) as exc:
         _fail(f"cannot read points file '{points}': {one_line(exc)}")
     bki_map = _open_map(map_file)
