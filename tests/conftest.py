@@ -32,6 +32,16 @@ def taichi_runtime(request):
     yield arch
 
 
+@pytest.fixture(autouse=True)
+def scratch_grid_downsampling(monkeypatch):
+    """Scans are down-sampled on the scratch grid however few their points, so that the engine tests
+    exercise its kernels (tibki down-samples small point sets in numpy, its twin: HOST_DOWNSAMPLING_POINTS;
+    tests/test_training.py checks that rule on its own)."""
+    from tibki.core import training
+
+    monkeypatch.setattr(training, "HOST_DOWNSAMPLING_POINTS", 0)
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)

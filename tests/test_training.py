@@ -202,3 +202,32 @@ def test_another_map_takes_a_scratch_slot_cleared(make_map, rng):
     left = scratch_slot_blocks()
     second.training_from_scan((directions[:50] * 0.5).astype(np.float32), origin=[0, 0, 0])
     assert 0 < scratch_slot_blocks() < left
+
+
+def test_small_point_sets_are_downsampled_in_numpy_with_the_same_result(make_map, rng, monkeypatch):
+    """Up to HOST_DOWNSAMPLING_POINTS a scan's points are reduced by host_cell_centroids, not on the
+    scratch grid; the training set is the same set of points and labels either way (the passes' twin)."""
+    from tibki.core import training
+
+    cfg = recipe(num_class=4, ds_resolution=0.1, free_resolution=0.3, max_range=6.0)
+    m = make_map(cfg)
+    origin = np.array([0.3, -0.2, 1.1])
+    directions = rng.normal(size=(3000, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    points = (origin + directions * rng.uniform(0.2, 5.0, (3000, 1))).astype(np.float32)
+    labels = rng.integers(1, 4, 3000)
+    calls = []
+    host = training.host_cell_centroids
+    monkeypatch.setattr(training, "host_cell_centroids", lambda *a, **k: calls.append(len(a[0])) or host(*a, **k))
+    on_grid = m.training_from_scan(points, origin=origin, labels=labels)  # HOST_DOWNSAMPLING_POINTS 0 (conftest)
+    assert calls == []
+    monkeypatch.setattr(training, "HOST_DOWNSAMPLING_POINTS", 262144)
+    in_numpy = m.training_from_scan(points, origin=origin, labels=labels)
+    assert calls and calls[0] == len(points)  # the hits, then the free samples (fewer than the limit here)
+
+    def rows(train):
+        table = np.column_stack([train.points, train.labels])
+        return table[np.lexsort(table.T[::-1])]
+
+    assert len(in_numpy.points) == len(on_grid.points) > len(points) // 2
+    np.testing.assert_array_equal(rows(in_numpy), rows(on_grid))

@@ -91,6 +91,8 @@ def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labe
 _BUILDERS = itertools.count()
 # Blocks of stale cells a scratch grid may keep beyond twice what a build marks before it is cleared.
 STALE_BLOCKS_KEPT = 256
+# Point sets down-sampled in numpy (host_cell_centroids, the scratch-grid passes' twin) rather than on the grid.
+HOST_DOWNSAMPLING_POINTS = 262144
 
 
 class TrainingBuilder:
@@ -114,8 +116,11 @@ class TrainingBuilder:
         # The scratch grid covers this scan's cells only (free samples lie between origin and ends).
         if self.ds > 0:
             # floor(x · inv_ds) is monotonic in x, so the corner cells come from the corner points
-            lo = np.min([origin] + [e.min(axis=0) for e in ends if len(e)], axis=0).astype(np.float32)
-            hi = np.max([origin] + [e.max(axis=0) for e in ends if len(e)], axis=0).astype(np.float32)
+            # (column by column: numpy's min(axis=0) of an (N, 3) float32 array is several times slower)
+            lo = np.min([origin] + [[e[:, a].min() for a in range(e.shape[1])] for e in ends if len(e)],
+                        axis=0).astype(np.float32)
+            hi = np.max([origin] + [[e[:, a].max() for a in range(e.shape[1])] for e in ends if len(e)],
+                        axis=0).astype(np.float32)
             cell_lo, cell_hi = np.floor(lo * self._inv_ds), np.floor(hi * self._inv_ds)
             self._key_lo = (cell_lo - 1).astype(np.int32)
             self._extent = (cell_hi - cell_lo + 3).astype(np.int64)
@@ -192,7 +197,10 @@ class TrainingBuilder:
         """Centroid and majority label per ds_resolution cell (points[0] counts lead_weight times)."""
         points = np.ascontiguousarray(points, dtype=np.float32)
         labels = np.ascontiguousarray(labels, dtype=np.int32)
-        if self.host_downsampling or not self._scratch_can_take(points):
+        # Up to HOST_DOWNSAMPLING_POINTS numpy's sort-based twin is faster than the scratch grid's passes,
+        # whose sweep over every leaf block it holds does not shrink with the points (measured: 9 vs 22 ms
+        # for a 131k-point scan on 2 threads); the grid wins on the millions of free samples (95 vs 304 ms).
+        if self.host_downsampling or len(points) <= HOST_DOWNSAMPLING_POINTS or not self._scratch_can_take(points):
             weights = None
             if lead_weight != 1:
                 weights = np.ones(len(points), np.int64)
