@@ -53,6 +53,21 @@ flow_sf2: 100
 sequence_no: 1
 """
 
+# D-BKI's config/datasets/multi_tb3_home.yaml (katanachan/BKIDynamicSemanticMapping), loaded by the launch of
+# its dynamic_node with semantic_bki.yaml: it has flow parameters, and no spatiotemporal key (the node's code
+# turns the model on).
+DBKI_TB3_HOME = """resolution: 0.05
+num_class: 4
+ell : 0.2
+sf2 : 0.2
+flow_ell: 0.2
+flow_sf2: 0.5
+free_resolution: 0.2
+ds_resolution: 0.1
+scan_num: 50
+max_range: 6
+"""
+
 
 def write_config(folder, name, text):
     """Write one config file into folder; returns its path."""

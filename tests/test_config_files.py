@@ -4,7 +4,7 @@ import pytest
 from tibki import ConfigError, MapConfig
 from tibki.io.config_files import layer_configs
 
-from original_configs import DBKI_DATASET, LA3DM_DATASET, LA3DM_METHOD, SBKI_DATASET, SBKI_METHOD, write_config
+from original_configs import DBKI_DATASET, DBKI_TB3_HOME, LA3DM_DATASET, LA3DM_METHOD, SBKI_DATASET, SBKI_METHOD, write_config
 
 
 def test_semantic_bki_files_as_the_authors_ran_them(tmp_path):
@@ -43,6 +43,23 @@ def test_dynamic_semantic_bki_file_sets_the_scene_flow_model(tmp_path):
     assert "input_data_prefix" in layered.not_used
     assert not {"moving_classes", "flow_ell", "flow_sf2", "spatiotemporal"} & set(layered.not_used)
     assert any("flow_sf2 100" in line and "D-BKI's scale" in line for line in layered.messages())
+    assert any("D-BKI's parameters" in line and "the map is spatiotemporal" in line for line in layered.messages())
+
+
+def test_dbki_files_without_spatiotemporal_make_a_static_map_and_say_so(tmp_path):
+    """D-BKI's launch of its dynamic_node layers semantic_bki.yaml and multi_tb3_home.yaml, which has flow
+    parameters but no spatiotemporal key (the node turns the model on in its code): tibki's map is static,
+    with D-BKI's free-space prior, and a note says both and how to get the scene-flow model."""
+    layered = layer_configs([write_config(tmp_path, "semantic_bki.yaml", SBKI_METHOD),
+                             write_config(tmp_path, "multi_tb3_home.yaml", DBKI_TB3_HOME)])
+    cfg = layered.config
+    assert cfg.spatiotemporal is False and cfg.priors == [0.1, 0.001, 0.001, 0.001]
+    (note,) = [line for line in layered.messages() if "D-BKI's parameters" in line]
+    assert "flow_ell, flow_sf2 in multi_tb3_home.yaml" in note and "the map is static" in note
+    assert "--spatiotemporal" in note
+    # without semantic BKI's `prior`, free space still gets D-BKI's 0.1; the other classes tibki's prior
+    only_dataset = layer_configs([write_config(tmp_path, "multi_tb3_home.yaml", DBKI_TB3_HOME)]).config
+    assert only_dataset.priors[0] == 0.1 and only_dataset.priors[1:] == MapConfig(num_class=4).class_priors[1:]
 
 
 def test_later_files_win_and_own_files_keep_tibki_defaults(tmp_path):

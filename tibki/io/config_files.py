@@ -11,7 +11,9 @@ Later files win. A file of an original code keeps its meaning:
 - parameters that only steer the original's ROS node, octree or dataset loop (topic, block_depth,
   scan_num, …) are accepted and listed once as not used;
 - D-BKI's keys (spatiotemporal, moving_classes, flow_ell, flow_sf2, free_sample) are tibki's fields of
-  the same names, and as in D-BKI's code free space's prior is 0.1 whatever `prior` says;
+  the same names; with any of them the files are D-BKI's: free space's prior is 0.1 as in its code
+  (whatever `prior` says, and without one), and the map is spatiotemporal only where a file says so
+  (D-BKI's dynamic_node turns its model on in code): a note says which;
 - the start is the original recipe (`preset('original')`: free samples up to the hit, ℓ 0.2 m, …),
   not tibki's measured defaults, so that a run with the authors' files is the authors' run.
 Any other unknown name is still an error that lists the known ones.
@@ -88,8 +90,6 @@ def layer_configs(paths, base: MapConfig = None) -> LayeredConfig:
             raise ConfigError(f"config file '{origin.get('num_class', origin['prior'])}': 'num_class' must be an "
                               f"integer ≥ 2, got {num_class!r}")
         fields["priors"] = [float(prior)] * num_class
-        if dbki:
-            fields["priors"][0] = DBKI_FREE_PRIOR
         # semantic BKI's rule reads no threshold (module docstring)
         state_rule = fields.get("state_rule", values["state_rule"])
         if num_class > 2 and state_rule in ("auto", "largest_alpha"):
@@ -124,4 +124,23 @@ def layer_configs(paths, base: MapConfig = None) -> LayeredConfig:
                               f"> 0: {exc}; pass the dataset's file too (--config {Path(source).name} --config "
                               f"DATASET.yaml, which sets num_class) or set num_class in a --config file") from None
         raise ConfigError(f"config file(s) {files}: {exc}") from None
+    if dbki:
+        config, note = _as_dbki(config, merged, origin)
+        notes.append(note)
     return LayeredConfig(config, not_used, notes)
+
+
+def _as_dbki(config: MapConfig, merged: dict, origin: dict):
+    """D-BKI's rule for files of an original code with any of its keys: free space's prior is 0.1 (its
+    Semantics() sets it whatever `prior` says, or without one); the map is spatiotemporal where a file
+    says so, static otherwise (D-BKI's dynamic_node turns its model on in code). Returns the config and
+    the note that says which."""
+    priors = config.class_priors
+    config = config.replace(priors=[DBKI_FREE_PRIOR] + priors[1:])
+    keys = [key for key in DBKI_KEYS if key in merged]
+    files = ", ".join(sorted({Path(origin[key]).name for key in keys}))
+    note = f"config: D-BKI's parameters ({', '.join(keys)} in {files}): free space's prior is {DBKI_FREE_PRIOR} as in its code; "
+    if config.spatiotemporal:
+        return config, note + "the map is spatiotemporal (D-BKI's scene-flow model: every scan needs its flow)"
+    return config, note + ("the map is static: D-BKI's dynamic_node turns its scene-flow model on in its code, "
+                           "which no file says; pass --spatiotemporal --moving-classes … (scans with flow) for it")
