@@ -121,11 +121,37 @@ def _row_index(c, v, side, dim: ti.template()):
 
 
 @ti.func
+def _row_weights(w: ti.template(), at: ti.template(), d2_row, d_last, r2, inv_r, sf2, width: ti.template()):
+    """σ0·k(d) of one row's width voxels into lanes at … at + width of w."""
+    for k in ti.static(range(width)):
+        d2 = d2_row + d_last[k]
+        s = ti.select(d2 < r2, 1.0 - ti.sqrt(d2) * inv_r, 0.0)
+        w[at + k] = sf2 * sparse_kernel_unit(ti.max(s, 0.0))
+
+
+@ti.func
+def _box_row(first, offset, frac, row, width: ti.template(), dim: ti.template()):
+    """(buffer coordinates of the box row's first voxel, its squared distance on the first dim − 1 axes)."""
+    last = ti.static(dim - 1)
+    d2_row = ti.cast(0.0, ti.f32)
+    v = first
+    r = row
+    for a in ti.static(range(last - 1, -1, -1)):
+        o = r % width
+        r //= width
+        d = ti.cast(offset[a] + o, ti.f32) + 0.5 - frac[a]
+        d2_row += d * d
+        v[a] += o
+    return v, d2_row
+
+
+@ti.func
 def _add_ball(buffer: ti.template(), rows: ti.template(), lanes: ti.template(), g, first, offset, frac, c, side,
-              radius_vox, sf2, width: ti.template(), dim: ti.template()):
+              radius_vox, sf2, width: ti.template(), pairs: ti.template(), dim: ti.template()):
     """Add σ0·k(d) of one point to the box of width^dim voxels from buffer voxel `first` (offset from the
-    point's voxel, frac its position in it), row by row along the last axis, and mark the rows written.
-    Distances and the test d² < r² are scatter_ball's, term by term; a voxel beyond ℓ adds 0."""
+    point's voxel, frac its position in it), row by row along the last axis (two rows a vector when
+    `pairs`), and mark the rows written. Distances and the test d² < r² are scatter_ball's, term by
+    term; a voxel beyond ℓ adds 0."""
     last = ti.static(dim - 1)
     r2 = radius_vox * radius_vox
     inv_r = 1.0 / radius_vox
@@ -136,30 +162,32 @@ def _add_ball(buffer: ti.template(), rows: ti.template(), lanes: ti.template(), 
     box_rows = 1
     for a in ti.static(range(last)):
         box_rows *= width
-    for row in range(box_rows):
-        d2_row = ti.cast(0.0, ti.f32)
-        v = first
-        r = row
-        for a in ti.static(range(last - 1, -1, -1)):
-            o = r % width
-            r //= width
-            d = ti.cast(offset[a] + o, ti.f32) + 0.5 - frac[a]
-            d2_row += d * d
-            v[a] += o
-        row_index = _row_index(c, v, side, dim)
-        rows[g, row_index] = 1
-        base = row_index * side + v[last]
-        w = ti.Vector([0.0] * width, ti.f32)
-        for k in ti.static(range(width)):
-            d2 = d2_row + d_last[k]
-            s = ti.select(d2 < r2, 1.0 - ti.sqrt(d2) * inv_r, 0.0)
-            w[k] = sf2 * sparse_kernel_unit(ti.max(s, 0.0))
-        # Stored whole and read back, the row's weights compile to vector code (as plain locals they
-        # do not: 3× slower, measured); the adds into the buffer stay scalar.
+    step = ti.static(2 if pairs else 1)
+    for pair in range(box_rows // step):
+        w = ti.Vector([0.0] * (width * step), ti.f32)
+        v0, d2_0 = _box_row(first, offset, frac, pair * step, width, dim)
+        _row_weights(w, 0, d2_0, d_last, r2, inv_r, sf2, width)
+        v1, d2_1 = v0, d2_0
+        if ti.static(pairs):
+            v1, d2_1 = _box_row(first, offset, frac, pair * step + 1, width, dim)
+            _row_weights(w, width, d2_1, d_last, r2, inv_r, sf2, width)
+        # Stored whole and read back, the weights compile to vector code (as plain locals they do not:
+        # 3× slower, measured); the adds into the buffer stay scalar.
         lanes[g] = w
         w = lanes[g]
-        for k in ti.static(range(width)):
-            buffer[g, base + k] = buffer[g, base + k] + w[k]
+        for h in ti.static(range(step)):
+            v = v0 if h == 0 else v1
+            row_index = _row_index(c, v, side, dim)
+            rows[g, row_index] = 1
+            base = row_index * side + v[last]
+            for k in ti.static(range(width)):
+                buffer[g, base + k] = buffer[g, base + k] + w[h * width + k]
+
+
+def lane_count(width: int, dim: int) -> int:
+    """Weights a vector of the ball's box holds: two rows' where the box has an even number of rows and
+    they fit in 8 lanes (AVX2's f32), else one row's."""
+    return 2 * width if width ** (dim - 1) % 2 == 0 and 2 * width <= 8 else width
 
 
 # What a flush knows of each map block its buffer overlaps (`blocks` scratch, per group and block).
@@ -252,8 +280,9 @@ def _flush(counts: ti.template(), address: ti.template(), buffer: ti.template(),
 
 
 @functools.lru_cache(maxsize=None)
-def binned_kernel(width: int):
-    """The binned scatter kernel for boxes of `width` voxels per axis (its lanes' vector type)."""
+def binned_kernel(width: int, lanes_n: int):
+    """The binned scatter kernel for boxes of `width` voxels per axis and lanes of lanes_n f32 (width, or
+    2·width: two rows a vector, see lane_count)."""
 
     @ti.kernel
     def scatter_binned(counts: ti.template(), address: ti.template(), points: Points, labels: Ints, order: Ints,
@@ -261,7 +290,7 @@ def binned_kernel(width: int):
                        key_lo: Ints, index_lo: Ints, index_hi: Ints, inv_res: ti.f64, radius_vox: ti.f32, sf2: ti.f32,
                        halo: ti.i32, buffer: ti.types.ndarray(dtype=ti.f32, ndim=2),
                        rows: ti.types.ndarray(dtype=ti.i32, ndim=2), blocks: ti.types.ndarray(dtype=ti.i32, ndim=2),
-                       lanes: ti.types.ndarray(dtype=ti.types.vector(width, ti.f32), ndim=1), bad: Ints,
+                       lanes: ti.types.ndarray(dtype=ti.types.vector(lanes_n, ti.f32), ndim=1), bad: Ints,
                        leaf: ti.template()):
         """Add σ0·k(d) of every point of the listed bins to channel labels[n] of the voxels within
         radius_vox of it (grid index = floor(x·inv_res) − key_lo), through the groups' buffers; bin b's
@@ -270,7 +299,7 @@ def binned_kernel(width: int):
         buffer: (groups, K·side^dim) zeros, side = bin_edge + 2·halo; it is zero again afterwards.
         rows: (groups, K·side^(dim−1)) zeros, a mark per buffer row written (zero again afterwards);
         blocks: (groups, (dim + 1) × the most map blocks a buffer overlaps) and lanes: (groups,) vectors of
-        width f32, a group's scratch."""
+        lanes_n f32, a group's scratch."""
         dim = ti.static(len(counts.shape) - 1)
         channels = ti.static(counts.shape[dim])
         # (what the loop needs is computed inside it: see TAICHI_NOTES on values hoisted above a loop)
@@ -326,7 +355,8 @@ def binned_kernel(width: int):
                             continue
                         box_lo = ti.min(box_lo, first)
                         box_hi = ti.max(box_hi, first + width)
-                        _add_ball(buffer, rows, lanes, g, first, offset, frac, c, side, radius_vox, sf2, width, dim)
+                        _add_ball(buffer, rows, lanes, g, first, offset, frac, c, side, radius_vox, sf2, width,
+                                  lanes_n == 2 * width, dim)
                     if box_lo[0] < box_hi[0]:
                         _flush(counts, address, buffer, rows, blocks, g, box_lo, box_hi, corner, side, channels,
                                index_lo, index_hi, bad, leaf, dim)
@@ -357,7 +387,7 @@ class BinnedScatter:
             self._scratch = (np.zeros((groups, voxels), np.float32),
                              np.zeros((groups, channels * side ** (dim - 1)), np.int32),
                              np.zeros((groups, blocks * (dim + 1)), np.int32),
-                             np.zeros((groups, width), np.float32))
+                             np.zeros((groups, lane_count(width, dim)), np.float32))
             self._scratch_key = key
         return self._scratch
 
@@ -389,7 +419,8 @@ class BinnedScatter:
         bins = np.flatnonzero(count).astype(np.int32)
         buffer, rows, blocks, lanes = self._buffers(threads, channels, edge + 2 * halo, dim, width, grid.leaf)
         index_lo, index_hi = grid.index_bounds
-        binned_kernel(width)(grid.field, grid.address, points, labels, order, start, end, bins, bin_lo, extent, edge,
-                             key_lo, index_lo, index_hi, inv_res, np.float32(radius_vox), np.float32(sf2), halo,
-                             buffer, rows, blocks, lanes, bad, grid.leaf)
+        scatter = binned_kernel(width, lane_count(width, dim))
+        scatter(grid.field, grid.address, points, labels, order, start, end, bins, bin_lo, extent, edge, key_lo,
+                index_lo, index_hi, inv_res, np.float32(radius_vox), np.float32(sf2), halo, buffer, rows, blocks,
+                lanes, bad, grid.leaf)
         return {name: int(n) for name, n in zip(BAD_NAMES, bad) if n}

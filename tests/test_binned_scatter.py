@@ -146,13 +146,15 @@ def test_indices_that_do_not_hold_are_counted_and_nothing_is_written(make_map, r
     width, halo = binned_scatter.box_geometry(2.0)
     side = 16 + 2 * halo
     buffer, rows = np.zeros((4, 2 * side ** 3), np.float32), np.zeros((4, 2 * side ** 2), np.int32)
-    lanes, blocks = np.zeros((4, width), np.float32), np.zeros((4, 4 * (-(-side // m._grid.leaf) + 1) ** 3), np.int32)
+    lanes = np.zeros((4, binned_scatter.lane_count(width, 3)), np.float32)
+    blocks = np.zeros((4, 4 * (-(-side // m._grid.leaf) + 1) ** 3), np.int32)
     bad = np.zeros(len(binned_scatter.BAD_NAMES), np.int32)
     bins = np.array([home[0], -1, nbins], np.int32)
     index_lo, index_hi = m._grid.index_bounds
-    binned_scatter.binned_kernel(width)(m._grid.field, m._grid.address, points, labels, order, start, end, bins,
-                                         bin_lo, extent, 16, key_lo, index_lo, index_hi, m._inv_res, np.float32(2.0),
-                                         np.float32(1.0), halo, buffer, rows, blocks, lanes, bad, m._grid.leaf)
+    scatter = binned_scatter.binned_kernel(width, binned_scatter.lane_count(width, 3))
+    scatter(m._grid.field, m._grid.address, points, labels, order, start, end, bins, bin_lo, extent, 16, key_lo,
+            index_lo, index_hi, m._inv_res, np.float32(2.0), np.float32(1.0), halo, buffer, rows, blocks, lanes, bad,
+            m._grid.leaf)
     assert bad[binned_scatter.BAD_BIN_NUMBER] == 2 and bad[binned_scatter.BAD_POINT] == 2
     assert bad[binned_scatter.BAD_LABEL] == 1 and bad[binned_scatter.BAD_BOX] == len(far) - 1
     assert not buffer.any() and not rows.any()  # flushed and zero again
@@ -194,13 +196,14 @@ def test_scratch_arrays_of_the_wrong_shape_are_refused(make_map, rng):
     end[:] = len(points)
     bad = np.zeros(len(binned_scatter.BAD_NAMES), np.int32)
     buffer = np.zeros((2, 2 * side ** 3 - 1), np.float32)  # one value short
-    rows, lanes = np.zeros((2, 2 * side ** 2), np.int32), np.zeros((2, width), np.float32)
+    rows = np.zeros((2, 2 * side ** 2), np.int32)
+    lanes = np.zeros((2, binned_scatter.lane_count(width, 3)), np.float32)
     blocks = np.zeros((2, 4 * (-(-side // m._grid.leaf) + 1) ** 3), np.int32)
     index_lo, index_hi = m._grid.index_bounds
-    binned_scatter.binned_kernel(width)(m._grid.field, m._grid.address, points, labels, order, start, end,
-                                        np.zeros(1, np.int32), bin_lo, extent, 16, key_lo, index_lo, index_hi,
-                                        m._inv_res, np.float32(2.0), np.float32(1.0), halo, buffer, rows, blocks, lanes, bad,
-                                        m._grid.leaf)
+    scatter = binned_scatter.binned_kernel(width, binned_scatter.lane_count(width, 3))
+    scatter(m._grid.field, m._grid.address, points, labels, order, start, end, np.zeros(1, np.int32), bin_lo,
+            extent, 16, key_lo, index_lo, index_hi, m._inv_res, np.float32(2.0), np.float32(1.0), halo, buffer, rows,
+            blocks, lanes, bad, m._grid.leaf)
     assert bad[binned_scatter.BAD_SHAPE] == 2 and bad.sum() == 2  # each group, and nothing else ran
     assert m.num_observed() == 0
 
@@ -210,3 +213,12 @@ def test_a_failed_check_fails_the_update(make_map, rng, monkeypatch):
     monkeypatch.setattr(binned_scatter.BinnedScatter, "__call__", lambda self, *args: {"label": 2})
     with pytest.raises(InternalKernelError, match="binned scatter"):
         m.insert_training(rng.uniform(-1, 1, (10, 3)), rng.integers(0, 2, 10))
+
+
+def test_two_rows_share_a_vector_where_they_fit_in_eight_lanes():
+    """lane_count: boxes of an even number of rows whose two rows fit AVX2's 8 f32 lanes take two rows a
+    vector (2 and 4 wide), the others one (the cases of tests/scripts/binned_cases.py cover both)."""
+    from tibki.kernels.binned_scatter import lane_count
+
+    assert [lane_count(w, 3) for w in (2, 3, 4, 5, 6, 8)] == [4, 3, 8, 5, 6, 8]
+    assert [lane_count(w, 2) for w in (2, 3, 4, 5)] == [4, 3, 8, 5]

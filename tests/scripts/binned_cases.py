@@ -12,13 +12,15 @@ import numpy as np
 
 from tibki import MapConfig
 
-# (resolution, ℓ): balls of 1, 2.5 and 4 voxels (boxes 2, 5 and 8 wide), and 3.7 (8 wide, not whole)
-BALLS = ((0.2, 0.2), (0.1, 0.25), (0.05, 0.2), (0.1, 0.37))
+# (resolution, ℓ): balls of 1, 2.5 and 4 voxels (boxes 2, 5 and 8 wide), 3.7 (8 wide, not whole) and 2 (4 wide,
+# the common ℓ = 2 voxels). Boxes 2 and 4 wide add two rows a vector (binned_scatter.lane_count), the others one.
+BALLS = ((0.2, 0.2), (0.1, 0.25), (0.05, 0.2), (0.1, 0.37), (0.1, 0.2))
 ALL = [(dim, num_class, ball) for dim in (2, 3) for num_class in (2, 20) for ball in BALLS[:3]]
 # (dim, K, ball) by layout: the pointer layout every one; the others what their addresses change (the
 # hashed one finds blocks through its table; the dense window is the pointer layout's DIRECT address)
-CASES = {"pointer": ALL + [(2, 2, BALLS[3]), (3, 2, BALLS[3])],
-         "hashed": [case for case in ALL if case[2] == BALLS[1]] + [(3, 2, BALLS[0]), (3, 2, BALLS[2])],
+CASES = {"pointer": ALL + [(2, 2, BALLS[3]), (3, 2, BALLS[3]), (2, 2, BALLS[4]), (3, 2, BALLS[4]), (3, 20, BALLS[4])],
+         "hashed": [case for case in ALL if case[2] == BALLS[1]] + [(3, 2, BALLS[0]), (3, 2, BALLS[2]),
+                                                                   (3, 2, BALLS[4])],
          "dense": [(2, 20, BALLS[2]), (3, 2, BALLS[1])]}
 
 
