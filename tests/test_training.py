@@ -211,6 +211,8 @@ def test_small_point_sets_are_downsampled_in_numpy_with_the_same_result(make_map
 
     cfg = recipe(num_class=4, ds_resolution=0.1, free_resolution=0.3, max_range=6.0)
     m = make_map(cfg)
+    if m.storage.downsamples_on_host:
+        pytest.skip("this backend's layout has no scratch grid: every scan is down-sampled in numpy")
     origin = np.array([0.3, -0.2, 1.1])
     directions = rng.normal(size=(3000, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
