@@ -57,6 +57,10 @@ class DaskFusionRun:
             raise TibkiError(f"--tile-size must exceed 2·ell = {2 * plan.config.ell} m, got {tile_size}")
         if chunk_size < 0:
             raise TibkiError(f"--chunk-size must be ≥ 1 (or 0: one chunk per worker thread), got {chunk_size}")
+        if plan.odometry is not None:
+            raise TibkiError("--odometry places the scans in one process and Dask workers read the dataset "
+                             "themselves: fuse without --workers/--scheduler, or place the scans once (OUTDIR/poses.txt) "
+                             "and give them to a scan folder with --poses")
         if plan.config.temporal:
             raise TibkiError("a map with a temporal model (spatiotemporal, forget_half_life or max_mass) cannot be "
                              "fused on Dask: its scans act in time order, so chunks fused apart do not add up; "

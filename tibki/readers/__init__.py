@@ -76,19 +76,21 @@ def _is_semantickitti(path: Path) -> bool:
 READERS = {f.name: f for f in (
     ReaderFormat("semantickitti", "a SemanticKITTI sequence: velodyne/, labels/ or predictions/, poses.txt, "
                  "calib.txt", "KittiSequence",
-                 _is_semantickitti, ("labels", "label_map", "flow"),
+                 _is_semantickitti, ("labels", "label_map", "flow", "unposed"),
                  (("labels", lambda p: _named("default_label_folder")(p)),)),
-    ReaderFormat("kitti", "a KITTI odometry sequence: velodyne/, poses.txt, calib.txt", "KittiSequence", _is_kitti),
+    ReaderFormat("kitti", "a KITTI odometry sequence: velodyne/, poses.txt, calib.txt", "KittiSequence", _is_kitti,
+                 ("unposed",)),
     ReaderFormat("bag", "a ROS 1 or ROS 2 bag of PointCloud2 scans with poses (.bag, .db3, .mcap, or its folder)",
                  "RosBag", lambda p: (p.is_file() and p.suffix in (".bag", ".db3", ".mcap"))
-                 or (p.is_dir() and (p / "metadata.yaml").is_file()), ("cloud_topic", "pose_topic")),
+                 or (p.is_dir() and (p / "metadata.yaml").is_file()), ("cloud_topic", "pose_topic", "unposed")),
     ReaderFormat("carmen", "a CARMEN log of 2-D laser scans (.log, .clf, .txt, .gz)", "CarmenLog",
                  lambda p: p.is_file() and p.suffix in (".log", ".gz", ".clf", ".txt"),
                  ("no_return", "on_bad_record"), (("no_return", lambda p: _named("DEFAULT_NO_RETURN")),)),
     ReaderFormat("pcd", "a folder of PCD scans, each with its VIEWPOINT (BGKOctoMap's layout)", "PcdFolder",
                  lambda p: ".pcd" in _suffixes(p)),
     ReaderFormat("points", "a folder of PLY, NPY or KITTI .bin scans in the sensor frame with a poses file "
-                 "(KITTI or TUM)", "PointFolder", lambda p: bool(_suffixes(p) & {".ply", ".npy", ".bin"}), ("poses",)),
+                 "(KITTI or TUM)", "PointFolder", lambda p: bool(_suffixes(p) & {".ply", ".npy", ".bin"}),
+                 ("poses", "unposed")),
 )}
 FORMATS = tuple(READERS)
 
@@ -120,7 +122,9 @@ def open_dataset(path, fmt: str = None, **options):
     READERS; None is the reader's default): label_map, labels ("labels"/"predictions"; default
     labels/, else predictions/ where only that exists, as in D-BKI's layout), flow (SemanticKITTI
     flow files: None when present, True, False), poses (PLY/NPY folders), cloud_topic / pose_topic
-    (bags), no_return ("skip", "free", "free:R") and on_bad_record ("raise", "skip") (CARMEN logs)."""
+    (bags), no_return ("skip", "free", "free:R") and on_bad_record ("raise", "skip") (CARMEN logs), unposed
+    (True: no poses are read, every scan in its sensor frame at the identity, for odometry to place;
+    KITTI, point folders, bags)."""
     fmt = fmt or detect_format(path)
     if fmt not in READERS:
         raise ScanError(f"unknown dataset format {fmt!r}; choose one of {FORMATS}")

@@ -58,7 +58,7 @@ class RosBag(ScanReader):
     has_timestamps = True
 
     def __init__(self, path, cloud_topic: str = None, pose_topic: str = None, tf_child: str = None,
-                 world_frame="auto"):
+                 world_frame="auto", unposed: bool = False):
         from rosbags.highlevel import AnyReader
 
         self.path = Path(path)
@@ -76,18 +76,20 @@ class RosBag(ScanReader):
                      and (pose_topic is None or c.topic == pose_topic)]
             if not clouds:
                 raise ScanError(f"bag '{self.path}' has no PointCloud2 topic {cloud_topic or ''}".strip())
-            if not poses:
+            if unposed:  # odometry places the clouds: every one in its sensor frame at the identity
+                poses, world_frame = [], False
+            elif not poses:
                 raise ScanError(f"bag '{self.path}' has no pose topic (PoseStamped, Odometry or TF) "
                                 f"{pose_topic or ''}".strip())
             clouds, poses = clouds[:1], [c for c in poses if c.topic == poses[0].topic]
-            self.cloud_topic, self.pose_topic = clouds[0].topic, poses[0].topic
+            self.cloud_topic, self.pose_topic = clouds[0].topic, (poses[0].topic if poses else None)
             self.clouds = []
             for connection, _, raw in reader.messages(connections=clouds):
                 msg = reader.deserialize(raw, connection.msgtype)
                 self.clouds.append((_stamp(msg.header), msg.header.frame_id, msg))
             stamps, matrices, parents = [], [], []
             child = tf_child or (self.clouds[0][1] if self.clouds else None)
-            for connection, _, raw in reader.messages(connections=poses):
+            for connection, _, raw in (reader.messages(connections=poses) if poses else ()):
                 msg = reader.deserialize(raw, connection.msgtype)
                 if connection.msgtype.endswith("PoseStamped"):
                     entries = [(msg.header, msg.pose.position, msg.pose.orientation)]
@@ -102,6 +104,8 @@ class RosBag(ScanReader):
                     parents.append(header.frame_id)
         finally:
             reader.close()
+        if unposed:
+            stamps, matrices, parents = [0.0], [np.eye(4)], [""]
         if not stamps:
             raise ScanError(f"bag '{self.path}': topic {self.pose_topic} holds no usable pose")
         order = np.argsort(stamps)

@@ -105,9 +105,10 @@ class KittiSequence(ScanReader):
     labels: None (occupancy), "labels" or "predictions" (SemanticKITTI) with label_map YAML.
     flow: scene flow from the label folder's NNNNNN.bin files (D-BKI's layout): None reads it when
     that folder holds .bin files, True requires them, False leaves them unread.
+    unposed: poses.txt and calib.txt are not read, each scan is at the identity (for odometry to place).
     """
 
-    def __init__(self, folder, labels: str = None, label_map=None, flow: bool = None):
+    def __init__(self, folder, labels: str = None, label_map=None, flow: bool = None, unposed: bool = False):
         self.folder = Path(folder)
         scans = self.folder / "velodyne"
         if not scans.is_dir():
@@ -115,20 +116,10 @@ class KittiSequence(ScanReader):
         self.files = sorted(scans.glob("*.bin"), key=natural_key)
         if not self.files:
             raise ScanError(f"KITTI folder '{scans}' holds no .bin scans")
-        poses_path = self.folder / "poses.txt"
-        if not poses_path.is_file():
-            poses_path = self.folder.parent.parent / "poses" / f"{self.folder.name}.txt"
-        if not poses_path.is_file():
-            raise ScanError(f"KITTI sequence '{self.folder}' has no poses.txt (nor ../../poses/{self.folder.name}.txt)")
-        camera_poses = read_kitti_poses(poses_path)
-        if len(camera_poses) < len(self.files):
-            raise ScanError(f"'{poses_path}' has {len(camera_poses)} poses for {len(self.files)} scans")
-        if not (self.folder / "calib.txt").is_file():
-            raise ScanError(f"KITTI sequence '{self.folder}' has no calib.txt: its Tr row (LiDAR to camera) turns "
-                            f"the camera poses of {poses_path.name} into LiDAR poses. Give the sequence's calib.txt, "
-                            f"or read velodyne/ as a folder of scans with LiDAR poses (--format points --poses FILE)")
-        tr = read_calib_tr(self.folder / "calib.txt")
-        self.poses = np.linalg.inv(tr) @ camera_poses @ tr
+        if unposed:
+            self.poses = np.tile(np.eye(4), (len(self.files), 1, 1))
+        else:
+            self.poses = self._lidar_poses()
         self.labels = labels
         self.label_table = None
         if labels is not None:
@@ -138,6 +129,24 @@ class KittiSequence(ScanReader):
             if not (self.folder / labels).is_dir():
                 raise ScanError(f"SemanticKITTI sequence '{self.folder}' has no {labels}/ folder")
         self.has_flow = self._flow_files(flow)
+
+    def _lidar_poses(self) -> np.ndarray:
+        """The LiDAR poses: poses.txt's camera poses through calib.txt's Tr."""
+        poses_path = self.folder / "poses.txt"
+        if not poses_path.is_file():
+            poses_path = self.folder.parent.parent / "poses" / f"{self.folder.name}.txt"
+        if not poses_path.is_file():
+            raise ScanError(f"KITTI sequence '{self.folder}' has no poses.txt (nor ../../poses/{self.folder.name}.txt); "
+                            f"give it, or place the scans by odometry (--odometry kiss-icp)")
+        camera_poses = read_kitti_poses(poses_path)
+        if len(camera_poses) < len(self.files):
+            raise ScanError(f"'{poses_path}' has {len(camera_poses)} poses for {len(self.files)} scans")
+        if not (self.folder / "calib.txt").is_file():
+            raise ScanError(f"KITTI sequence '{self.folder}' has no calib.txt: its Tr row (LiDAR to camera) turns "
+                            f"the camera poses of {poses_path.name} into LiDAR poses. Give the sequence's calib.txt, "
+                            f"or read velodyne/ as a folder of scans with LiDAR poses (--format points --poses FILE)")
+        tr = read_calib_tr(self.folder / "calib.txt")
+        return np.linalg.inv(tr) @ camera_poses @ tr
 
     def _flow_files(self, flow) -> bool:
         """Whether scans read flow files: as `flow` says, or (None) when the label folder holds .bin files."""

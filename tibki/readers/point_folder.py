@@ -16,19 +16,24 @@ SUFFIXES = (".ply", ".npy", ".bin")  # .bin: KITTI's velodyne scans, float32 x y
 
 class PointFolder(ScanReader):
     """*.ply, *.npy (N×3 or N×4 with a label column) or KITTI *.bin scans in natural order, one pose each
-    (sensor to world, the poses file's rows in order)."""
+    (sensor to world, the poses file's rows in order); `unposed`: no poses file, each scan at the
+    identity (for odometry to place, tibki.odometry)."""
 
-    def __init__(self, folder, poses=None):
+    def __init__(self, folder, poses=None, unposed: bool = False):
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise ScanError(f"scan folder '{self.folder}' does not exist")
         self.files = sorted((p for p in self.folder.iterdir() if p.suffix in SUFFIXES), key=natural_key)
         if not self.files:
             raise ScanError(f"scan folder '{self.folder}' holds no .ply, .npy or .bin scans")
+        if unposed:
+            self.poses, self.timestamps = np.tile(np.eye(4), (len(self.files), 1, 1)), None
+            return
         poses_path = Path(poses) if poses else self.folder / "poses.txt"
         if not poses_path.is_file():
             raise ScanError(f"scan folder '{self.folder}' needs a poses file, and '{poses_path}' does not exist: give "
-                            f"one with --poses FILE (a sensor-to-world pose per scan, KITTI 3 × 4 rows or TUM lines)")
+                            f"one with --poses FILE (a sensor-to-world pose per scan, KITTI 3 × 4 rows or TUM lines), or place the scans by odometry "
+                            f"(--odometry kiss-icp)")
         self.poses, self.timestamps = read_poses(poses_path)
         self.has_timestamps = self.timestamps is not None  # a TUM pose file has them
         if len(self.poses) < len(self.files):

@@ -104,6 +104,13 @@ def fuse(
     label_map: Optional[Path] = typer.Option(None, help=f"label-map YAML (learning_map) [{formats_taking('label_map')}]"),
     labels: Optional[str] = typer.Option(None, help=f"label folder: labels or predictions [{formats_taking('labels')}]"),
     poses: Optional[Path] = typer.Option(None, help=f"poses file (KITTI or TUM rows) [{formats_taking('poses')}]"),
+    odometry: Optional[str] = typer.Option(None, help="place the scans by LiDAR odometry instead of the dataset's "
+                                                      "poses (for scans without any): kiss-icp or small-gicp (needs "
+                                                      "tibki\\[odometry]); OUTDIR/poses.txt gets the poses",
+                                           rich_help_panel="Odometry"),
+    odometry_voxel: Optional[float] = typer.Option(None, help="the odometry's voxel size in metres (default: "
+                                                              "KISS-ICP's max range / 100, small_gicp's 1 m)",
+                                                   rich_help_panel="Odometry"),
     no_return: Optional[str] = typer.Option(None, "--no-return",
                                             help="beams without a return: skip (default), free (free space up to "
                                                  "the no-return range, cut at max-range) or free:<metres> "
@@ -146,9 +153,17 @@ def fuse(
                          "chunks itself")
     if dask and arch not in ("cpu", "auto"):
         raise TibkiError("Dask runs use the CPU backend on every worker (--arch cpu)")
-    plan = plan_run(dataset, fmt, dict(label_map=label_map, labels=labels, poses=poses, no_return=no_return),
-                    config or (), preset, config_overrides(parameters), scans, stride, outdir,
-                    [e for e in export.split(",") if e], on_error.value)
+    if odometry_voxel is not None and odometry is None:
+        raise TibkiError("--odometry-voxel is a setting of --odometry; name the odometry (kiss-icp or small-gicp)")
+    placing = None
+    if odometry is not None:
+        from tibki.odometry import OdometrySettings
+
+        placing = OdometrySettings(odometry, odometry_voxel, threads=threads)
+    with _odometry_progress(progress and placing is not None) as placed:
+        plan = plan_run(dataset, fmt, dict(label_map=label_map, labels=labels, poses=poses, no_return=no_return),
+                        config or (), preset, config_overrides(parameters), scans, stride, outdir,
+                        [e for e in export.split(",") if e], on_error.value, placing, resume, placed)
     for line in plan.notes:
         typer.echo(line, err=True)
     from tibki.io.fileio import with_progress_line
@@ -163,6 +178,19 @@ def fuse(
         run = FusionRun(plan, arch, threads, checkpoint_every, resume, hooks)
     with claimed_outdir(plan, resume, force):  # locked for the run; --resume keeps another run's finished map
         run.run()
+
+
+@contextlib.contextmanager
+def _odometry_progress(shown: bool):
+    """A rich bar of scans placed by odometry, when shown; yields progress(done, total) or None."""
+    if not shown:
+        yield None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("odometry"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn()) as bar:
+        task = bar.add_task("odometry", total=None)
+        yield lambda done, total: bar.update(task, completed=done, total=total)
 
 
 @contextlib.contextmanager

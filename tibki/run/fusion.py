@@ -52,6 +52,7 @@ class RunPlan:
     notes: list = field(default_factory=list)  # config and placement notes, printed before the run
     started: float = field(default_factory=time.perf_counter)
     num_class_given: bool = True  # whether num_class was chosen (option, config file, preset) or is the default
+    odometry: Optional[object] = None  # the OdometryTrack that placed the scans (tibki.odometry), or None
 
 
 def select_scans(count: int, scans: Optional[str], stride: int, dataset) -> list:
@@ -79,11 +80,15 @@ def select_scans(count: int, scans: Optional[str], stride: int, dataset) -> list
 
 def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files=(), preset: str = None,
              overrides: dict = None, scans: str = None, stride: int = 1, outdir=None, exports=(),
-             on_error: str = "raise") -> RunPlan:
+             on_error: str = "raise", odometry=None, resume: bool = False, progress=None) -> RunPlan:
     """A checked plan: the dataset's reader; the config from preset, config files (layered, later
     wins) and overrides (MapConfig fields), in the reader's dimension; the selected scans; the map
     centred on them unless map_center / extent say otherwise; exports that fit the map; OUTDIR
-    (default: a new folder under results/). Raises TibkiError naming what is wrong."""
+    (default: a new folder under results/). Raises TibkiError naming what is wrong.
+
+    odometry (tibki.odometry.OdometrySettings): the scans are placed by odometry instead of the poses
+    the dataset has (or lacks): registered in order here (progress(done, total) after each), or, when
+    `resume`, read back from the poses file in OUTDIR that the run resumed wrote."""
     from ..core.config import preset as named_preset
     from ..io.config_files import layer_configs
     from ..io.exports import check_export
@@ -94,6 +99,10 @@ def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files
     reader_options = {**{k: v for k, v in (reader_options or {}).items() if v is not None}, "on_bad_record": on_error}
     if reader_options.get("no_return") is not None and fmt != "carmen":
         raise TibkiError(f"--no-return is for CARMEN logs; '{dataset}' is read as {fmt}")
+    if odometry is not None:
+        if reader_options.get("poses") is not None:
+            raise TibkiError("--poses and --odometry both place the scans; give one of them")
+        reader_options["unposed"] = True  # the formats that take it read no poses (tibki.readers)
     reader = open_dataset(dataset, fmt, **reader_options)
     notes = []
     base = named_preset(preset) if preset else None
@@ -112,13 +121,40 @@ def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files
                      f"and the map moves the last scan's moving points by it, while the next scan fused is {stride} "
                      f"intervals later: moving objects lag behind their points (fuse every scan, or give the flow "
                      f"over {stride} intervals)")
+    outdir = Path(outdir) if outdir else Path("results") / f"{dataset.stem}-{datetime.now():%Y%m%d-%H%M%S}"
+    track = None
+    if odometry is not None:
+        reader, track, note = place_by_odometry(reader, indices, odometry.for_map(config), outdir, resume, progress)
+        notes.append(note)
     config, placement = fit_to_data(config, dataset_origins(reader, indices))
     if placement:
         notes.append(placement)
-    outdir = Path(outdir) if outdir else Path("results") / f"{dataset.stem}-{datetime.now():%Y%m%d-%H%M%S}"
     num_class_given = "num_class" in changes or (base is not None and base.num_class != MapConfig().num_class)
     return RunPlan(dataset, fmt, reader, reader_options, config, indices, outdir, list(exports), on_error, notes,
-                   num_class_given=num_class_given)
+                   num_class_given=num_class_given, odometry=track)
+
+
+def place_by_odometry(reader, indices, settings, outdir: Path, resume: bool, progress=None):
+    """(reader with the odometry's poses, its OdometryTrack, a note): the scans from the first selected to
+    the last registered in order, or with `resume` the poses the resumed run wrote to OUTDIR."""
+    from ..odometry import POSES_FILE, PosedReader, read_track, track_scans
+
+    first, last = indices[0], indices[-1]
+    track = read_track(outdir / POSES_FILE, settings, first, last - first + 1) if resume else None
+    if track is not None:
+        note = f"note: poses of scans {first} … {last} from {outdir / POSES_FILE} (the odometry of the run resumed)"
+    else:
+        track = track_scans(reader, first, last, settings, progress)
+        note = track.note()
+    return PosedReader(reader, track), track, note
+
+
+def write_poses(plan: RunPlan) -> None:
+    """OUTDIR/poses.txt: the poses the odometry gave (KITTI rows, from the first scan placed), when it did."""
+    if plan.odometry is not None:
+        from ..odometry import POSES_FILE
+
+        plan.odometry.write(plan.outdir / POSES_FILE)
 
 
 def file_digest(path) -> str:
@@ -145,6 +181,9 @@ def map_options(plan: RunPlan) -> dict:
         path = plan.reader_options.get(name)
         if path is not None:
             options[name] = file_digest(path)
+    if plan.odometry is not None:  # a resumed run keeps its poses only with the same odometry
+        settings = plan.odometry.settings
+        options["odometry"] = f"{settings.method} voxel {settings.voxel:g} max_range {settings.max_range:g}"
     return options
 
 
@@ -235,6 +274,7 @@ class FusionRun:
 
         plan, hooks = self.plan, self.hooks
         outputs.prepare_outdir(plan.outdir)
+        write_poses(plan)  # first: a resumed run reads them back
         running, note = start_backend(self.arch, self.threads)
         if note:
             hooks.warn(note)
