@@ -134,3 +134,25 @@ def test_height_colours_of_a_map_without_occupied_voxels(make_map):
     assert height_limits([]) == (0.0, 1.0)
     assert list(slice_levels(np.array([4, 5, 6]), np.zeros(3, bool))) == [4, 5, 6]
     assert list(slice_levels(np.zeros(0, int), np.zeros(0, bool))) == [0, 0, 0]
+
+
+def test_height_map_stands_columns_on_the_ground_around_them():
+    """Hand-worked: at 0.2 m, ground at z key 0 on x < 20 and at z key 10 (a 2 m terrace) on x ≥ 20 (tiles
+    of 4 m = 20 columns); a pole of z keys 0 … 9 at (5, 5); a sign seen only at z keys 5 … 7 at (8, 8), no ground under it; a
+    free voxel far out, left outside the crop; and an observed column with nothing occupied."""
+    from tibki.io.height_map import MARGIN_M, height_map
+
+    ground = [(x, y, 0 if x < 20 else 10) for x in range(40) for y in range(20) if (x, y) != (8, 8)]
+    pole = [(5, 5, z) for z in range(10)]
+    sign = [(8, 8, z) for z in range(5, 8)]
+    occupied = ground + pole + sign
+    keys = np.array(occupied + [(300, 0, 0), (2, 2, 4)])
+    state = np.r_[np.full(len(occupied), OCCUPIED), 0, 0]
+    result = height_map(keys, state, 0.2)
+    margin = int(np.ceil(MARGIN_M / 0.2))
+    assert list(result.lo) == [-margin, -margin] and result.heights.shape == (20 + 2 * margin, 40 + 2 * margin)
+    at = lambda x, y: result.heights[y + margin, x + margin]  # noqa: E731
+    assert at(5, 5) == pytest.approx(9 * 0.2) and at(8, 8) == pytest.approx(7 * 0.2)
+    assert at(0, 0) == pytest.approx(0.0) and at(30, 10) == pytest.approx(0.0)  # each tile on its own ground
+    assert np.isnan(result.heights[0, 0]) and not result.observed[0, 0]  # the margin: nothing observed
+    assert result.observed[2 + margin, 2 + margin] and result.extent == [-2.0, 10.0, -2.0, 6.0]

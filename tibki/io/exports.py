@@ -15,7 +15,7 @@ THREE_D_ONLY = ("bt", "ot")  # OctoMap trees are 3-D
 # outliers (a bird, a crane, a pit) do not squeeze the scale of everything else.
 HEIGHT_PERCENTILES = (2.0, 98.0)
 SLICE_PERCENTILES = (25.0, 50.0, 75.0)  # PNG height slices: quartiles of the occupied voxels' heights
-COLOR_BY = ("height", "class", "variance")
+COLOR_BY = ("height", "class", "probability", "variance")
 
 
 def check_export(fmt: str, dim: int = None) -> None:
@@ -91,7 +91,9 @@ def _write_by_name(path, write, library: str) -> None:
             tmp.unlink()
 
 
-def _colors(table, color_by: str) -> np.ndarray:
+def voxel_colors(table, color_by: str) -> np.ndarray:
+    """(M, 3) RGB in [0, 1] of a VoxelTable's voxels: height (viridis over the HEIGHT_PERCENTILES), class
+    (tab20), probability (of occupancy, viridis over 0 … 1) or variance (magma up to the largest)."""
     import matplotlib
 
     if color_by == "height":
@@ -99,6 +101,8 @@ def _colors(table, color_by: str) -> np.ndarray:
         low, high = height_limits(z)
         value = np.clip((z - low) / max(high - low, 1e-9), 0, 1)
         return matplotlib.colormaps["viridis"](value)[:, :3]
+    if color_by == "probability":
+        return matplotlib.colormaps["viridis"](np.clip(table.prob, 0, 1))[:, :3]
     if color_by == "variance":
         return matplotlib.colormaps["magma"](table.var / max(float(table.var.max()), 1e-12))[:, :3]
     if color_by == "class":
@@ -130,7 +134,7 @@ def to_ply(bki_map, path, color_by: str = "height") -> None:
     """Binary PLY point cloud of the occupied voxel centres (float64), coloured by height, class or variance."""
     table = bki_map.extract()
     occupied = table.select(table.state == OCCUPIED)
-    colors = np.round(255 * _colors(occupied, color_by)) if len(occupied) else np.zeros((0, 3))
+    colors = np.round(255 * voxel_colors(occupied, color_by)) if len(occupied) else np.zeros((0, 3))
     write_ply_points(path, _xyz(occupied.centers), colors.astype(np.uint8))
 
 
@@ -202,21 +206,31 @@ def to_png(bki_map, path) -> None:
         panels = [(raster(table.prob, fill=0.5), "occupancy probability", "gray_r", (0, 1)),
                   (raster(table.var, fill=np.nan), "variance", "viridis", None)]
     else:
-        occupied = table.state == OCCUPIED
-        top = np.full((hi[1] - lo[1], hi[0] - lo[0]), np.nan)
-        if occupied.any():
-            order = np.argsort(keys[occupied, 2])  # highest occupied voxel of each column wins
-            k = keys[occupied][order]
-            top[k[:, 1] - lo[1], k[:, 0] - lo[0]] = (k[:, 2] + 0.5) * res
+        from .height_map import height_map
+
+        heights = height_map(keys, table.state, res)  # cropped to the occupied voxels: the panels share it
+        lo = np.r_[heights.lo, lo[2]]
+        hi = lo + np.r_[heights.heights.shape[::-1], 1]
+        extent = heights.extent
+        inside = np.all((keys[:, :2] >= lo[:2]) & (keys[:, :2] < hi[:2]), axis=1)
+        keys, table = keys[inside], table.select(inside)
         fig, axes = plt.subplots(1, 4, figsize=(20, 5))
-        panels = [(top, "top-down: height of highest occupied voxel (m)", "viridis",
-                   height_limits(top[np.isfinite(top)]))]
-        for level in slice_levels(keys[:, 2], occupied):
+        shown = heights.heights[np.isfinite(heights.heights)]
+        # observed columns without an occupied voxel: light grey under the heights (NaN there)
+        axes[0].imshow(np.where(heights.observed, 1.0, np.nan), origin="lower", extent=extent, cmap="Greys",
+                       vmin=0, vmax=8)
+        panels = [(heights.heights, "height above ground (m)", "viridis",
+                   (0.0, max(float(np.percentile(shown, HEIGHT_PERCENTILES[1])), res) if len(shown) else 1.0))]
+        for level in slice_levels(keys[:, 2], table.state == OCCUPIED):
             at = keys[:, 2] == level
             panels.append((raster(table.prob, at, fill=np.nan), f"p(occupied) at z = {(level + 0.5) * res:.2f} m",
                            "gray_r", (0, 1)))
-    for ax, (image, title, cmap, limits) in zip(np.atleast_1d(axes), panels):
-        colormap = matplotlib.colormaps[cmap].with_extremes(bad="#d8e2ec")  # unobserved
+    for number, (ax, (image, title, cmap, limits)) in enumerate(zip(np.atleast_1d(axes), panels)):
+        # unobserved in blue-grey; the 3-D height panel's gaps show the observed layer beneath
+        bad = (0, 0, 0, 0) if bki_map.dim == 3 and number == 0 else "#d8e2ec"
+        colormap = matplotlib.colormaps[cmap].with_extremes(bad=bad)
+        if bad != "#d8e2ec":
+            ax.set_facecolor("#d8e2ec")
         shown = ax.imshow(image, origin="lower", extent=extent, cmap=colormap,
                           vmin=None if limits is None else limits[0], vmax=None if limits is None else limits[1])
         ax.set_title(title)

@@ -126,6 +126,8 @@ def fuse(
                                            "dataset, scan selection, run option or configuration made"),
     on_error: OnError = typer.Option(OnError.raise_, help="raise, or skip a scan that cannot be read"),
     progress: bool = typer.Option(True, help="show a progress bar"),
+    visualize: bool = typer.Option(False, help="show the scans and the map growing in a 3-D window (Polyscope, "
+                                               "tibki\\[view]); it stays open when the run ends, until closed"),
     workers: int = typer.Option(0, help="fuse on a local Dask cluster of N worker processes (needs tibki\\[dask])",
                                 rich_help_panel="Dask"),
     scheduler: Optional[str] = typer.Option(None, help="fuse on an existing Dask cluster, e.g. tcp://host:8786",
@@ -151,6 +153,8 @@ def fuse(
     if dask and (resume or checkpoint_every):
         raise TibkiError("--checkpoint-every / --resume are for single-process runs; a Dask run recomputes lost "
                          "chunks itself")
+    if dask and visualize:
+        raise TibkiError("--visualize shows a run fused in this process; leave out --workers/--scheduler/--tile-size")
     if dask and arch not in ("cpu", "auto"):
         raise TibkiError("Dask runs use the CPU backend on every worker (--arch cpu)")
     if odometry_voxel is not None and odometry is None:
@@ -168,8 +172,13 @@ def fuse(
         typer.echo(line, err=True)
     from tibki.io.fileio import with_progress_line
 
+    watcher = None
+    if visualize:
+        from tibki.viewer.live import LiveView
+
+        watcher = LiveView()  # before fusing: a missing display or extra is said at once
     hooks = RunHooks(echo=typer.echo, warn=_warn, progress=_progress_bar if progress else None,
-                     with_progress=with_progress_line, note=lambda line: typer.echo(line, err=True))
+                     with_progress=with_progress_line, note=lambda line: typer.echo(line, err=True), watcher=watcher)
     if dask:
         from tibki.distributed.fusion_run import DaskFusionRun
 
@@ -178,6 +187,8 @@ def fuse(
         run = FusionRun(plan, arch, threads, checkpoint_every, resume, hooks)
     with claimed_outdir(plan, resume, force):  # locked for the run; --resume keeps another run's finished map
         run.run()
+    if watcher is not None:
+        watcher.ps.show()  # the window stays until its user closes it
 
 
 @contextlib.contextmanager
@@ -264,7 +275,7 @@ def config_command(preset: Optional[str] = typer.Option(None, help="print this p
 def export_command(map_file: Path = typer.Argument(...),
                    to: str = typer.Option(..., "--to", help="csv, ply, bt, ot or png"),
                    output: Path = typer.Option(..., "-o", "--output"),
-                   color_by: str = typer.Option("height", help="PLY colours: height, class or variance"),
+                   color_by: str = typer.Option("height", help="PLY colours: height, class, probability or variance"),
                    arch: str = typer.Option("cpu", help=ARCH_HELP), threads: int = typer.Option(0)) -> None:
     """Export a map file as CSV, PLY, OctoMap .bt or PNG."""
     from tibki.io.exports import check_export, export_map
@@ -290,6 +301,49 @@ def _open_map(path: Path):
     if is_tiled(path):
         return TiledMap(path)
     return with_progress_line(f"loading {path}", lambda line: tibki.BKIMap.load(path, line))
+
+
+@command()
+def view(map_file: Path = typer.Argument(..., help="a tibki map .npz"),
+         color_by: str = typer.Option("class", help="occupied voxels' colours: class, height, probability or variance"),
+         show: str = typer.Option("occupied", help="comma-separated states shown at the start: occupied, free, "
+                                                   "unknown (the others can be switched on in the viewer)"),
+         poses: Optional[Path] = typer.Option(None, help="sensor trajectory (KITTI or TUM rows; default: the "
+                                                         "poses.txt beside the map, as --odometry writes it)"),
+         screenshot: Optional[Path] = typer.Option(None, help="render headless into this PNG (EGL) instead of "
+                                                              "opening a window"),
+         camera: str = typer.Option(None, help="top (straight down, orthographic) or perspective (default: top "
+                                               "for --screenshot, else perspective)"),
+         max_voxels: int = typer.Option(2_000_000, help="voxels drawn per state at most; more are merged into "
+                                                        "coarser ones (2, 4, … voxels a side)"),
+         shading: str = typer.Option("lit", help="lit (depth to the eye) or flat (every voxel its colour exactly)"),
+         arch: str = typer.Option("cpu", help=ARCH_HELP), threads: int = typer.Option(0)) -> None:
+    """An interactive 3-D view of a map (Polyscope, tibki[view]), or with --screenshot a PNG of it."""
+    from tibki.viewer import map_layers, trajectory_near
+    from tibki.viewer import polyscope_view
+
+    if max_voxels < 1:
+        raise TibkiError(f"--max-voxels must be ≥ 1, got {max_voxels}")
+    if screenshot is not None and screenshot.is_dir():
+        raise TibkiError(f"--screenshot '{screenshot}' is a folder; name the PNG to write")
+    polyscope_view._polyscope()  # the missing extra, before the map is loaded
+    _start_taichi(arch, threads)
+    bki_map = _open_map(map_file)
+    try:
+        layers = map_layers(bki_map.extract(), color_by, [s.strip() for s in show.split(",") if s.strip()],
+                            max_voxels)
+    finally:
+        bki_map.destroy()
+    for layer in layers:
+        if layer.level:
+            typer.echo(f"{layer.name}: drawn as voxels of {layer.size:g} m ({len(layer.centers)} of them; "
+                       f"--max-voxels {max_voxels})", err=True)
+    trajectory = trajectory_near(map_file, poses)
+    if screenshot is not None:
+        polyscope_view.screenshot(layers, screenshot, trajectory, camera or "top", shading=shading)
+        typer.echo(f"wrote {screenshot}")
+    else:
+        polyscope_view.show(layers, trajectory, camera or "perspective", shading)
 
 
 @command()

@@ -34,6 +34,7 @@ class RunHooks:
     progress: Optional[Callable] = None
     with_progress: Callable = staticmethod(lambda label, operation: operation(None))
     note: Optional[Callable] = None  # note(line) for what the run noticed about its input (default: echo)
+    watcher: Optional[object] = None  # watcher.scan(scan, bki_map) after each fused scan, watcher.finish(bki_map)
 
 
 @dataclass
@@ -294,6 +295,8 @@ class FusionRun:
         labels_seen = LabelsSeen() if plan.config.num_class == 2 and not plan.num_class_given else None
         try:
             self._fuse(bki_map, plan.indices[done:], report, checkpoint, done, labels_seen)
+            if hooks.watcher is not None:
+                hooks.watcher.finish(bki_map)
             note = labels_seen.note() if labels_seen is not None else None
             if note:
                 (hooks.note or hooks.echo)(note)
@@ -311,14 +314,24 @@ class FusionRun:
 
     def _fuse(self, bki_map, indices, report, checkpoint, done, observe=None) -> None:
         plan, hooks = self.plan, self.hooks
-        if hooks.progress is None:
-            loop.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error, None, checkpoint, warn=hooks.warn,
-                                observe=observe)
-            return
-        with hooks.progress(len(plan.indices), done) as advance:
+        last = {}
+
+        def read(scan):  # before the scan is fused
+            if observe is not None:
+                observe(scan)
+            last["scan"] = scan
+
+        def fused(index, stats, advance):  # after
+            if advance is not None:
+                advance(index, stats, report)
+            if hooks.watcher is not None and stats is not None:
+                hooks.watcher.scan(last["scan"], bki_map)
+
+        shown = hooks.progress(len(plan.indices), done) if hooks.progress is not None else contextlib.nullcontext()
+        with shown as advance:
             loop.fuse_scans(bki_map, plan.reader, indices, report, plan.on_error,
-                                lambda index, stats: advance(index, stats, report), checkpoint, warn=hooks.warn,
-                                observe=observe)
+                            lambda index, stats: fused(index, stats, advance), checkpoint, warn=hooks.warn,
+                            observe=read)
 
 
 def finish(plan: RunPlan, report, hooks: RunHooks, what: str = "no map written") -> None:
