@@ -90,6 +90,23 @@ def write_ros1_bag(path, scans, cloud_topic="/cloud", pose_topic="/pose", frame=
     return Path(path)
 
 
+def write_ros1_cloud_bag(path, clouds, frame="velodyne", topic="/velodyne_points"):
+    """A ROS1 bag of PointCloud2 clouds alone (sensor frame, no pose topic), one a second."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    T = store.types
+    with Writer(Path(path)) as writer:
+        connection = writer.add_connection(topic, "sensor_msgs/msg/PointCloud2", typestore=store)
+        for i, points in enumerate(clouds):
+            header = T["std_msgs/msg/Header"](seq=i, stamp=T["builtin_interfaces/msg/Time"](sec=100 + i, nanosec=0),
+                                              frame_id=frame)
+            writer.write(connection, (100 + i) * 10**9,
+                         store.serialize_ros1(_cloud_message(T, header, points), "sensor_msgs/msg/PointCloud2"))
+    return Path(path)
+
+
 def write_ros2_bag(path, scans, cloud_topic="/cloud", odom_topic="/odom", frame="odom"):
     """A ROS2 bag: PointCloud2 clouds (world frame) and nav_msgs/Odometry origins 20 ms later."""
     from rosbags.rosbag2 import Writer

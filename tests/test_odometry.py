@@ -56,7 +56,7 @@ def town_drive(tmp_path_factory):
     from tibki.sim import Lidar, World, simulate
     from tibki.sim.town import town, town_drive
 
-    world = town(seed=0, half=30.0)
+    world = town(seed=0, half=22.0)  # 11 m on, the turn, 11 m on: 54 scans at 7 m/s
     poses = np.asarray(town_drive(world))
     scans = simulate(world, Lidar(beams=32, azimuths=1024, max_range=40.0), poses)
     root = tmp_path_factory.mktemp("town")
@@ -172,3 +172,21 @@ def test_scans_without_poses_are_refused_naming_odometry_and_poses_and_odometry_
     assert result.exit_code == 2 and "--poses and --odometry" in result.output
     result = runner.invoke(app, ["fuse", str(folder), "-o", str(tmp_path / "c"), "--no-progress", "--odometry", "icp"])
     assert result.exit_code == 2 and "unknown odometry 'icp'" in result.output
+
+
+def test_a_bag_of_clouds_without_poses_is_placed_and_one_of_world_frame_clouds_refused(town_drive, tmp_path):
+    pytest.importorskip("rosbags")
+    pytest.importorskip("small_gicp")
+    from dataset_writers import write_ros1_bag, write_ros1_cloud_bag
+    from tibki.readers import RosBag
+
+    folder, true, _, _ = town_drive
+    clouds = [np.fromfile(f, np.float32).reshape(-1, 4)[:, :3] for f in sorted(folder.glob("*.bin"))[:20]]
+    bag = write_ros1_cloud_bag(tmp_path / "drive.bag", clouds)
+    fuse([bag, "-o", tmp_path / "out", "--odometry", "small-gicp", "--resolution", 0.4, "--ell", 0.8, "--max-range", 20])
+    placed = np.tile(np.eye(4), (20, 1, 1))
+    placed[:, :3] = np.loadtxt(tmp_path / "out" / "poses.txt").reshape(-1, 3, 4)
+    assert ate(placed, true[:20]) < 0.15
+    world_frame = write_ros1_bag(tmp_path / "world.bag", [(np.ones((5, 3)), (0.0, 0.0, 0.0))])
+    with pytest.raises(TibkiError, match="in the world frame 'map'"):
+        RosBag(world_frame, unposed=True)

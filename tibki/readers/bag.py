@@ -76,9 +76,7 @@ class RosBag(ScanReader):
                      and (pose_topic is None or c.topic == pose_topic)]
             if not clouds:
                 raise ScanError(f"bag '{self.path}' has no PointCloud2 topic {cloud_topic or ''}".strip())
-            if unposed:  # odometry places the clouds: every one in its sensor frame at the identity
-                poses, world_frame = [], False
-            elif not poses:
+            if not poses and not unposed:
                 raise ScanError(f"bag '{self.path}' has no pose topic (PoseStamped, Odometry or TF) "
                                 f"{pose_topic or ''}".strip())
             clouds, poses = clouds[:1], [c for c in poses if c.topic == poses[0].topic]
@@ -104,8 +102,9 @@ class RosBag(ScanReader):
                     parents.append(header.frame_id)
         finally:
             reader.close()
-        if unposed:
-            stamps, matrices, parents = [0.0], [np.eye(4)], [""]
+        if unposed:  # odometry places the clouds: every one in its sensor frame at the identity
+            self._refuse_world_frame_clouds(parents, world_frame)
+            stamps, matrices, parents, world_frame = [0.0], [np.eye(4)], [""], False
         if not stamps:
             raise ScanError(f"bag '{self.path}': topic {self.pose_topic} holds no usable pose")
         order = np.argsort(stamps)
@@ -113,6 +112,15 @@ class RosBag(ScanReader):
         self.pose_matrices = np.asarray(matrices)[order]
         self.pose_parent = parents[order[0]].lstrip("/")
         self.world_frame = world_frame
+
+    def _refuse_world_frame_clouds(self, parents: list, world_frame) -> None:
+        """Odometry registers clouds in their sensor frame: refuse a bag whose clouds are in the frame its poses
+        are given in (the world: their sensor origins would be lost)."""
+        frame = self.clouds[0][1].lstrip("/") if self.clouds else ""
+        if world_frame is True or (world_frame == "auto" and parents and frame == parents[0].lstrip("/")):
+            raise ScanError(f"bag '{self.path}': the clouds of {self.cloud_topic} are in the world frame "
+                            f"'{frame}' of its poses ({self.pose_topic}), and odometry registers clouds in their "
+                            f"sensor frame; fuse this bag with its own poses (without --odometry)")
 
     def __len__(self) -> int:
         return len(self.clouds)
