@@ -125,3 +125,13 @@ def test_live_view_draws_the_map_as_a_run_fuses_it(tmp_path):
     image = np.asarray(Image.open(tmp_path / "live.png").convert("RGB"))
     assert (image.min(axis=2) < 200).mean() > 0.02  # the map's voxels cover the picture, not a blank window
     assert polyscope_view.start.started is True
+
+
+def test_a_window_without_a_display_is_one_line_before_any_work(tmp_path, monkeypatch):
+    pytest.importorskip("polyscope")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    result = runner.invoke(app, ["view", str(tmp_path / "absent.npz")])
+    assert result.exit_code == 2 and "needs a display" in result.output and "--screenshot" in result.output
+    result = runner.invoke(app, ["fuse", str(tmp_path / "absent"), "--visualize", "--no-progress"])
+    assert result.exit_code == 2 and "needs a display" in result.output  # before the dataset is even looked at

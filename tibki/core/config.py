@@ -72,7 +72,8 @@ class MapConfig:
             too, and the static classes take the moving points' flow so that they are depleted too.
         flow_ell, flow_sf2: length scale (m) and σ0 of the Matérn-3/2 kernel that smooths the speeds
             (D-BKI's code: 0.2 and 0.2, on another scale; tibki's defaults are measured: README).
-        flow_reach: the flow kernel reaches voxels within this many metres (−1: ell).
+        flow_reach: the flow kernel reaches voxels within this many metres (−1: ell); beyond it the Matérn
+            kernel is cut (its weight at ell 0.3 m is 0.72; reaching 1 m costs 0.009 of static AUC on the street).
         flow_gamma: D-BKI's γ: a voxel's flow becomes γ·v̄ + (1 − γ)·f each scan.
         free_sample: false keeps free space's flow at 0 (D-BKI's flag of that name).
         propagate: add the last scan's moving points again at x + flow (the paper's propagation; D-BKI's

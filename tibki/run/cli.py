@@ -159,6 +159,11 @@ def fuse(
         raise TibkiError("Dask runs use the CPU backend on every worker (--arch cpu)")
     if odometry_voxel is not None and odometry is None:
         raise TibkiError("--odometry-voxel is a setting of --odometry; name the odometry (kiss-icp or small-gicp)")
+    watcher = None
+    if visualize:
+        from tibki.viewer.live import LiveView
+
+        watcher = LiveView()  # first: a missing display or extra is said before any work
     placing = None
     if odometry is not None:
         from tibki.odometry import OdometrySettings
@@ -172,11 +177,6 @@ def fuse(
         typer.echo(line, err=True)
     from tibki.io.fileio import with_progress_line
 
-    watcher = None
-    if visualize:
-        from tibki.viewer.live import LiveView
-
-        watcher = LiveView()  # before fusing: a missing display or extra is said at once
     hooks = RunHooks(echo=typer.echo, warn=_warn, progress=_progress_bar if progress else None,
                      with_progress=with_progress_line, note=lambda line: typer.echo(line, err=True), watcher=watcher)
     if dask:
@@ -326,7 +326,9 @@ def view(map_file: Path = typer.Argument(..., help="a tibki map .npz"),
         raise TibkiError(f"--max-voxels must be ≥ 1, got {max_voxels}")
     if screenshot is not None and screenshot.is_dir():
         raise TibkiError(f"--screenshot '{screenshot}' is a folder; name the PNG to write")
-    polyscope_view._polyscope()  # the missing extra, before the map is loaded
+    polyscope_view._polyscope()  # the missing extra and display, before the map is loaded
+    if screenshot is None:
+        polyscope_view.require_display()
     _start_taichi(arch, threads)
     bki_map = _open_map(map_file)
     try:

@@ -5,7 +5,9 @@ Voxels are drawn as flat-shaded screen-facing squares ("quad" points, one draw c
 voxels stay interactive on llvmpipe and far more on a GPU; larger maps are merged into coarser voxels
 first (scene.level_of_detail).
 """
+import atexit
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -28,10 +30,19 @@ def _polyscope():
     return polyscope
 
 
+def require_display() -> None:
+    """Refuse, before any work, to open a window where there is no display."""
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise TibkiError("a 3-D window needs a display (DISPLAY is not set); `tibki view MAP --screenshot PNG` renders "
+                         "a map into a file without one")
+
+
 def start(headless: bool):
     """Polyscope, initialised once per process: on EGL without a window when headless (the environment's
     EGL_PLATFORM left as it is; surfaceless where it is unset), else on the display."""
     ps = _polyscope()
+    if not headless:
+        require_display()
     if getattr(start, "started", None) is not None:
         return ps
     ps.set_use_prefs_file(False)  # no .polyscope.ini in the user's folder
@@ -43,8 +54,9 @@ def start(headless: bool):
         else:
             ps.init()
     except Exception as exc:  # polyscope raises RuntimeError (no display, no EGL device) and others
+        atexit.register(_quiet_failed_shutdown)
         where = "through EGL (Mesa's libegl1 and libgl1-mesa-dri)" if headless else "on a display"
-        hint = "" if headless else "; without a display, render to a file with --screenshot PNG"
+        hint = "" if headless else "; `tibki view MAP --screenshot PNG` renders a map into a file without one"
         raise TibkiError(f"polyscope cannot start {where}: {' '.join(str(exc).split())}{hint}") from None
     start.started = headless
     try:  # nor Dear ImGui's imgui.ini: an empty name is a file it cannot open, so it writes none
@@ -57,6 +69,18 @@ def start(headless: bool):
     ps.set_up_dir("z_up")
     ps.set_ground_plane_mode("none")
     return ps
+
+
+def _quiet_failed_shutdown() -> None:
+    """At exit, after an init that failed: Polyscope's own exit handler (registered by that init, run after
+    this one) raises 'Polyscope has not been initialized'; that is no news to the user, so it is not shown."""
+    default = sys.unraisablehook
+
+    def hook(unraisable):
+        if "has not been initialized" not in str(unraisable.exc_value):
+            default(unraisable)
+
+    sys.unraisablehook = hook
 
 
 def draw(ps, layers, trajectory=None, shading: str = "lit") -> None:
