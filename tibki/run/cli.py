@@ -318,7 +318,7 @@ def view(map_file: Path = typer.Argument(..., help="a tibki map .npz"),
                                                         "coarser ones (2, 4, … voxels a side)"),
          shading: str = typer.Option("lit", help="lit (depth to the eye) or flat (every voxel its colour exactly)"),
          arch: str = typer.Option("cpu", help=ARCH_HELP), threads: int = typer.Option(0)) -> None:
-    """An interactive 3-D view of a map (Polyscope, tibki[view]), or with --screenshot a PNG of it."""
+    """An interactive 3-D view of a map (Polyscope, tibki\\[view]), or with --screenshot a PNG of it."""
     from tibki.viewer import map_layers, trajectory_near
     from tibki.viewer import polyscope_view
 
