@@ -78,7 +78,7 @@ def _xyz(centers: np.ndarray) -> np.ndarray:
     return np.column_stack([centers, np.zeros(len(centers))]) if centers.shape[1] == 2 else centers
 
 
-def _write_by_name(path, write, library: str) -> None:
+def write_by_name(path, write, library: str) -> None:
     """Atomic write for libraries that take a file name: write(tmp_name) → bool, then rename."""
     path = Path(path)
     tmp = temp_path(path, path.suffix)  # the library picks the format by the suffix
@@ -164,7 +164,7 @@ def octree_of(bki_map, states: bool = False):
 
 
 def _write_octree(tree, path, binary: bool) -> None:
-    _write_by_name(path, tree.writeBinary if binary else tree.write, "pyoctomap")
+    write_by_name(path, tree.writeBinary if binary else tree.write, "pyoctomap")
 
 
 def to_bt(bki_map, path) -> None:

@@ -19,6 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import TibkiError
+from ..core.scan_input import apply_pose
+from ..evaluation.compare import union_of
+from ..kernels.keys import pack_keys
 from .odometers import OdometrySettings, make_odometer
 
 MIN_OVERLAP = 0.5  # below this share of a scan's voxels seen by the scans before it, odometry lost track
@@ -75,8 +78,9 @@ class OdometryTrack:
 
 def _voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
     """The distinct voxels (packed int64 keys) the points fall into."""
-    cells = np.floor(points / voxel).astype(np.int64) + (1 << 20)
-    return np.unique((cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2])
+    cells = np.floor(points / voxel)
+    cells = cells[np.all(np.abs(cells) < 1 << 20, axis=1)]  # (what pack_keys holds: ±2^20 voxels)
+    return union_of([pack_keys(cells.astype(np.int64))])
 
 
 def _jump(before: np.ndarray, step: np.ndarray):
@@ -91,8 +95,7 @@ def sensor_points(scan) -> np.ndarray:
     points = np.asarray(scan.points, np.float64)
     if not scan.world_frame:
         return points
-    pose = np.asarray(scan.pose, np.float64)
-    return (points - pose[:3, 3]) @ pose[:3, :3]
+    return apply_pose(points, np.linalg.inv(np.asarray(scan.pose, np.float64)), 3)[0]
 
 
 def track_scans(reader, first: int, last: int, settings: OdometrySettings, progress=None) -> OdometryTrack:
@@ -198,4 +201,4 @@ class PosedReader:
 
 def _moved(points, transform: np.ndarray) -> np.ndarray:
     points = np.asarray(points)
-    return (points.astype(np.float64) @ transform[:3, :3].T + transform[:3, 3]).astype(points.dtype)
+    return apply_pose(points, transform, 3)[0].astype(points.dtype)

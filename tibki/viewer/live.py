@@ -4,7 +4,8 @@ so far; the map's occupied voxels are redrawn every `map_every` scans (extractin
 than fusing a scan)."""
 import numpy as np
 
-from .polyscope_view import aim, start
+from ..core.scan_input import apply_pose
+from .polyscope_view import aim, register_layer, register_trajectory, start, write_screenshot
 from .scene import DEFAULT_MAX_VOXELS, map_layers
 
 SCAN_COLOR = (0.95, 0.35, 0.1)
@@ -28,7 +29,7 @@ class LiveView:
         pose = np.asarray(scan.pose, np.float64)
         points = np.asarray(scan.points, np.float64)
         if not scan.world_frame:
-            points = points @ pose[:3, :3].T + pose[:3, 3]
+            points = apply_pose(points, pose, 3)[0]
         self.positions.append(pose[:3, 3])
         self.scans += 1
         if len(points):
@@ -36,8 +37,7 @@ class LiveView:
                                             point_render_mode="quad")
             cloud.set_radius(0.5 * bki_map.resolution, relative=False)
         if len(self.positions) > 1:
-            ps.register_curve_network("trajectory", np.asarray(self.positions, np.float32), "line",
-                                      color=(0.9, 0.1, 0.1), material="flat")
+            register_trajectory(ps, self.positions)
         if self.scans % self.map_every == 1 or self.map_every == 1:
             self.draw_map(bki_map)
         ps.frame_tick()
@@ -47,9 +47,7 @@ class LiveView:
         layers = [layer for layer in map_layers(bki_map.extract(), self.color_by, ["occupied"], self.max_voxels)
                   if layer.name == "occupied"]
         for layer in layers:
-            cloud = self.ps.register_point_cloud("map", layer.centers, point_render_mode="quad", material="flat")
-            cloud.set_radius(layer.size / 2, relative=False)
-            cloud.add_color_quantity("colour", layer.colors, enabled=True)
+            register_layer(self.ps, layer, "flat", name="map")
         if layers and not self.aimed:
             aim(self.ps, layers, "perspective")
             self.aimed = True
@@ -58,4 +56,4 @@ class LiveView:
         """The final map drawn; a PNG of the window where the view was given one (screenshot)."""
         self.draw_map(bki_map)
         if self.screenshot is not None:
-            self.ps.screenshot(str(self.screenshot), transparent_bg=False)
+            write_screenshot(self.ps, self.screenshot)

@@ -8,7 +8,6 @@ first (scene.level_of_detail).
 import atexit
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,7 @@ SHADINGS = {"lit": "clay", "flat": "flat"}  # --shading → Polyscope material
 AIM_PERCENTILES = (1.0, 99.0)
 ORTHO_HEIGHT_PER_LENGTH_SCALE = 1.63  # metres shown top to bottom per unit of length scale at fov 45° (measured, polyscope 2.6)
 EXTRA = "pip install 'tibki[view]'"
+TRAJECTORY_COLOR = (0.9, 0.1, 0.1)
 
 
 def _polyscope():
@@ -90,14 +90,33 @@ def draw(ps, layers, trajectory=None, shading: str = "lit") -> None:
         raise TibkiError(f"--shading must be one of {', '.join(SHADINGS)}, got {shading!r}")
     ps.remove_all_structures()
     for layer in layers:
-        cloud = ps.register_point_cloud(layer.name, layer.centers, enabled=layer.enabled,
-                                        point_render_mode="quad" if shading == "flat" else "sphere",
-                                        material=SHADINGS[shading])
-        cloud.set_radius(layer.size / 2, relative=False)
-        cloud.add_color_quantity("colour", layer.colors, enabled=True)
+        register_layer(ps, layer, shading)
     if trajectory is not None and len(trajectory) > 1:
-        ps.register_curve_network("trajectory", np.asarray(trajectory, np.float32), "line", color=(0.9, 0.1, 0.1),
-                                  material="flat")
+        register_trajectory(ps, trajectory)
+
+
+def register_layer(ps, layer, shading: str = "lit", name: str = None) -> None:
+    """One layer as a Polyscope point cloud (under `name`, default the layer's): a square or, lit, a sphere per
+    voxel, of the layer's voxel size, in its colours."""
+    cloud = ps.register_point_cloud(name or layer.name, layer.centers, enabled=layer.enabled,
+                                    point_render_mode="quad" if shading == "flat" else "sphere",
+                                    material=SHADINGS[shading])
+    cloud.set_radius(layer.size / 2, relative=False)
+    cloud.add_color_quantity("colour", layer.colors, enabled=True)
+
+
+def register_trajectory(ps, positions) -> None:
+    """The sensor positions (N, 3) as a red line."""
+    ps.register_curve_network("trajectory", np.asarray(positions, np.float32), "line", color=TRAJECTORY_COLOR,
+                              material="flat")
+
+
+def write_screenshot(ps, path) -> Path:
+    """The current frame as a PNG at path, written whole (exports.write_by_name: a temporary name renamed)."""
+    from ..io.exports import write_by_name
+
+    write_by_name(path, lambda name: ps.screenshot(name, transparent_bg=False) or os.path.isfile(name), "polyscope")
+    return Path(path)
 
 
 def aim(ps, layers, view: str = "top") -> None:
@@ -129,19 +148,7 @@ def screenshot(layers, path, trajectory=None, view: str = "top", size=(1280, 960
     ps.set_window_size(*size)
     draw(ps, layers, trajectory, shading)
     aim(ps, layers, view)
-    path = Path(path)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent or ".")
-    os.close(handle)
-    try:
-        ps.screenshot(temporary, transparent_bg=False)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(temporary, 0o666 & ~umask)  # as a file opened for writing gets it (mkstemp's is 0600)
-        os.replace(temporary, path)
-    finally:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-    return path
+    return write_screenshot(ps, path)
 
 
 def show(layers, trajectory=None, view: str = "perspective", shading: str = "lit") -> None:

@@ -11,7 +11,9 @@ from typing import Optional
 import numpy as np
 
 from ..core.errors import TibkiError
+from ..evaluation.compare import union_of
 from ..io.exports import COLOR_BY, voxel_colors
+from ..kernels.keys import pack_keys
 from ..kernels.states import STATE_NAMES
 
 DEFAULT_MAX_VOXELS = 2_000_000  # drawn per layer; more are merged into coarser voxels (level_of_detail)
@@ -51,13 +53,11 @@ def level_of_detail(keys: np.ndarray, max_voxels: int):
 def _cells(keys: np.ndarray, level: int) -> np.ndarray:
     """Packed int64 keys of the cells of 2^level voxels that the voxel keys fall into (arithmetic shifts:
     floor for negative keys too)."""
-    cells = (keys >> level) + (1 << 20)
-    return (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
+    return pack_keys(keys >> level)
 
 
 def _distinct(values: np.ndarray) -> int:
-    ordered = np.sort(values)
-    return int(1 + np.count_nonzero(ordered[1:] != ordered[:-1])) if len(ordered) else 0
+    return len(union_of([values]))  # (sort-based: numpy's unique of int64 hashes and is far slower)
 
 
 def map_layers(table, color_by: str = "class", show=("occupied",), max_voxels: int = DEFAULT_MAX_VOXELS) -> list:
