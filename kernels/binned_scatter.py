@@ -198,32 +198,38 @@ BLOCK_STORED, BLOCK_OUTSIDE, BLOCK_NO_SLOT = 0, 1, 2
 def _flush_row(counts: ti.template(), buffer: ti.template(), blocks: ti.template(), g, c, row_index, head, z_lo,
                z_hi, corner, side, block_lo, block_span, bad: ti.template(), leaf: ti.template(), dim: ti.template()):
     """Add the buffer's voxels with mass in one row (class c, buffer coordinates `head` on the first
-    dim − 1 axes, z_lo … z_hi on the last) into the map through the blocks' cached field indices, and
-    zero them."""
+    dim − 1 axes, z_lo … z_hi on the last) into the map and zero them: a segment of the row at a time,
+    each inside one map block, whose field index (cached in `blocks`) is looked up once."""
     last = ti.static(dim - 1)
     base = row_index * side
-    for z in range(z_lo, z_hi):
-        w = buffer[g, base + z]
-        if w != 0.0:
-            buffer[g, base + z] = 0.0
-            I = ti.Vector([0] * dim)  # the voxel's grid index
-            for a in ti.static(range(last)):
-                I[a] = corner[a] + head[a]
-            I[last] = corner[last] + z
-            block = I // leaf - block_lo
-            k = 0
-            for a in ti.static(range(dim)):
-                k = k * block_span[a] + block[a]
-            status = blocks[g, k * (dim + 1) + dim]
-            if status == BLOCK_OUTSIDE:
-                ti.atomic_add(bad[BAD_GRID], 1)
-            elif status != BLOCK_STORED:
-                ti.atomic_add(bad[BAD_SLOT], 1)
-            else:
-                J = I
-                for a in ti.static(range(dim)):  # the block's field index, plus the voxel's place in it
-                    J[a] = blocks[g, k * (dim + 1) + a] + I[a] % leaf
-                counts[channel_index(J, c)] += w
+    I = ti.Vector([0] * dim)  # grid index of the segment's first voxel
+    k_head = 0  # the row's block number on the first dim − 1 axes
+    for a in ti.static(range(last)):
+        I[a] = corner[a] + head[a]
+        k_head = k_head * block_span[a] + I[a] // leaf - block_lo[a]
+    z = z_lo
+    while z < z_hi:
+        I[last] = corner[last] + z
+        block_z = I[last] // leaf
+        end = ti.min(z_hi, (block_z + 1) * leaf - corner[last])
+        k = (k_head * block_span[last] + block_z - block_lo[last]) * (dim + 1)
+        status = blocks[g, k + dim]
+        J = I
+        for a in ti.static(range(dim)):  # the block's field index, plus the voxel's place in it
+            J[a] = blocks[g, k + a] + I[a] % leaf
+        for zz in range(z, end):
+            w = buffer[g, base + zz]
+            if w != 0.0:
+                buffer[g, base + zz] = 0.0
+                if status == BLOCK_STORED:
+                    Jz = J
+                    Jz[last] += zz - z
+                    counts[channel_index(Jz, c)] += w
+                elif status == BLOCK_OUTSIDE:
+                    ti.atomic_add(bad[BAD_GRID], 1)
+                else:
+                    ti.atomic_add(bad[BAD_SLOT], 1)
+        z = end
 
 
 @ti.func

@@ -1,109 +1,17 @@
-"""Training data from a scan: voxel down-sampling and free-space samples along beams.
+"""Training data from a scan: free-space samples along beams, and the centroids of down-sampled cells.
 
-Down-sampling keeps one centroid per occupied cell of a grid aligned at 0, as PCL's
-VoxelGrid does (cell = floor(x · (1/ds)) in f32). It runs in three parallel passes
-over a scratch sparse grid of cell slots: mark the cells, number them, then
-accumulate f64 coordinate sums and per-label counts into dense arrays by slot.
-Each pass marks its cells with a mark of its own (negative; numbers are positive), so the
-cells that earlier passes left behind are simply not this pass's: the grid needs no clearing
-between passes (clearing a pointer tree costs some 40 small launches, more than a small scan).
+Down-sampling keeps one centroid per occupied cell of a grid aligned at 0, as PCL's VoxelGrid does
+(cell = floor(x · (1/ds)) in f32); kernels/cell_table.py finds and numbers the cells, finish_centroids
+here turns their sums into centroids and majority labels.
 
-Memory safety. MARK and ACCUMULATE are two compiled kernels that each derive a point's cell, and
-ACCUMULATE writes through the slot that MARK's cell was given. So they only ever read *stored*
-float32 points, and the cell is one correctly rounded multiply and a floor of that stored value:
-no expression that LLVM could contract into an FMA in one kernel and not in the other. (Free
-samples used to be recomputed from o + dir·d in each pass; a sample on a cell face then landed in a
-cell MARK never marked, and ACCUMULATE wrote sums[-1]: heap corruption on long-range scans.) Free
-samples are therefore written once (`free_samples_of_beams`: a count, then a write) and down-sampled
-as points. Every index is
-checked all the same: a cell outside the scratch grid, a slot that is not this pass's number, or a
-label outside the count table is counted in `bad` and never written through.
+Memory safety. Free samples are written once (`free_samples_of_beams`: a count, then a write) and
+down-sampled as stored points. (They used to be recomputed from o + dir·d in each pass of the
+down-sampling; a sample on a cell face then landed in a cell the first pass never marked, and the
+next wrote sums[-1]: heap corruption on long-range scans.)
 """
 import taichi as ti
 
-from .scatter import Keys, Labels, Points
-
-# What a pass over stored points does with each one.
-MARK, ACCUMULATE = 0, 1
-
-
-@ti.func
-def _slot_index(x, inv_ds, key_lo: ti.template(), dim: ti.template()):
-    I = ti.Vector([0] * dim)
-    for a in ti.static(range(dim)):
-        I[a] = ti.cast(ti.floor(x[a] * inv_ds), ti.i32) - key_lo[a]
-    return I
-
-
-@ti.func
-def _in_grid(slots: ti.template(), I, dim: ti.template()) -> ti.i32:
-    inside = 1
-    for a in ti.static(range(dim)):
-        if I[a] < 0 or I[a] >= slots.shape[a]:
-            inside = 0
-    return inside
-
-
-@ti.kernel
-def visit_points(slots: ti.template(), points: Points, labels: Labels, mode: ti.template(),
-                 inv_ds: ti.f32, key_lo: Keys, sums: ti.types.ndarray(dtype=ti.f64, ndim=2),
-                 label_counts: ti.types.ndarray(dtype=ti.i32, ndim=2), mark: ti.i32, lead_weight: ti.i32,
-                 bad: ti.types.ndarray(dtype=ti.i32, ndim=1)):
-    """MARK the cell of each point with mark (< 0), or ACCUMULATE its coordinates and label into its
-    slot (numbered 1 … sums.shape[0] by number_slots). Point 0 counts lead_weight times (the sensor
-    origin, which every beam samples, stored once), the others once.
-
-    bad[0] counts points whose cell lies outside the grid, bad[1] slots that are not a number of
-    this pass, bad[2] labels outside label_counts' columns: none is written through."""
-    dim = ti.static(len(slots.shape))
-    for n in range(points.shape[0]):
-        x = ti.Vector([points[n, a] for a in ti.static(range(dim))])
-        I = _slot_index(x, inv_ds, key_lo, dim)
-        if not _in_grid(slots, I, dim):
-            ti.atomic_add(bad[0], 1)
-        elif ti.static(mode == MARK):
-            slots[I] = mark
-        else:
-            s = slots[I] - 1
-            label = labels[n]
-            if s < 0 or s >= sums.shape[0]:
-                ti.atomic_add(bad[1], 1)
-            elif label < 0 or label >= label_counts.shape[1]:
-                ti.atomic_add(bad[2], 1)
-            else:
-                w = 1
-                if n == 0:
-                    w = lead_weight
-                for a in ti.static(range(dim)):
-                    ti.atomic_add(sums[s, a], ti.cast(w, ti.f64) * ti.cast(x[a], ti.f64))
-                ti.atomic_add(label_counts[s, label], w)
-
-
-@ti.kernel
-def number_slots(slots: ti.template(), blocks: ti.template(), leaf: ti.template(),
-                 counter: ti.types.ndarray(dtype=ti.i32, ndim=1), lo: ti.i32, hi: ti.i32, mark: ti.i32):
-    """Number the cells marked `mark` of the blocks with axis-0 index in [lo, hi) 1, 2, …; counter[0]
-    starts at 0 and ends as the number of cells. counter[1] counts the blocks looked at, counter[2]
-    those holding the mark (what the caller weighs when it decides to clear the grid).
-
-    One atomic per leaf block; the numbering order varies between runs.
-    """
-    dim = ti.static(len(slots.shape))
-    for B in ti.grouped(blocks):
-        start = B[0] * leaf
-        if lo <= start and start < hi:
-            n = 0
-            for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
-                if slots[B * leaf + v] == mark:
-                    n += 1
-            ti.atomic_add(counter[1], 1)
-            if n > 0:
-                ti.atomic_add(counter[2], 1)
-                next_slot = ti.atomic_add(counter[0], n) + 1
-                for v in ti.grouped(ti.ndrange(*([leaf] * dim))):
-                    if slots[B * leaf + v] == mark:
-                        slots[B * leaf + v] = next_slot
-                        next_slot += 1
+from .scatter import Labels, Points
 
 
 @ti.kernel

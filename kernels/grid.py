@@ -147,8 +147,6 @@ class Arena:
         if self.table is not None:
             self.table.reset()
         self.free_slots = list(range(slots - 1, -1, -1))
-        self.marks = [0] * slots  # per slot, the last cell mark handed out (Grid.next_mark)
-        self.left_marked_by = [None] * slots  # per slot, who gave it back with its cells uncleared (Grid.take_for)
         self.owed_clears = {}  # slot → the grid given back without its clear (release_grid)
         global _trees_built
         if grid_type.pointer_levels:  # the heap corruption that caps trees was measured with pointer trees only
@@ -238,29 +236,6 @@ class Grid:
     def field(self):
         """The arena's scalar field (shared by the grids of the arena)."""
         return self.arena.field
-
-    def next_mark(self) -> int:
-        """A cell mark (−1, −2, …) that no cell of this slot holds yet. Scratch grids (tibki/core/training.py)
-        mark each pass's cells with a new one, so that the marks of earlier passes need no clearing:
-        the counter lives with the slot, whichever grid object holds it."""
-        marks = self.arena.marks
-        if marks[self.slot] >= MAX_CELL_MARK:  # (after 2^31 passes) start again from a clear slot
-            self.clear()
-            marks[self.slot] = 0
-        marks[self.slot] += 1
-        return -marks[self.slot]
-
-    def take_for(self, owner) -> None:
-        """Make the slot owner's: cleared first if another owner gave it back with marked cells. So a
-        scratch grid's stale cells only ever serve the consecutive builds of one map."""
-        left_by = self.arena.left_marked_by[self.slot]
-        if left_by is not None and left_by != owner:
-            self.clear()
-        self.arena.left_marked_by[self.slot] = None
-
-    def leave_marked(self, owner) -> None:
-        """Record that owner gives the slot back without clearing its cells (see take_for)."""
-        self.arena.left_marked_by[self.slot] = owner
 
     @property
     def levels(self) -> tuple:
@@ -374,7 +349,6 @@ def deactivate_levels(levels: ti.template(), spans: ti.template(), lo: ti.i32, h
 
 # --- the pool of arenas --------------------------------------------------------------------
 SLOTS_PER_ARENA = 8
-MAX_CELL_MARK = 2 ** 31 - 1  # i32 cell marks of scratch grids are −1 … −MAX_CELL_MARK
 # Smallest side of a rounded-up (scratch) grid: a 204 m cube at 0.1 m in 3-D, 1.6 km in 2-D.
 MIN_ROUNDED_SIDE = {2: 16384, 3: 2048}
 _arenas = []

@@ -9,8 +9,7 @@ The protocol (what a map and the training builder use, so that they branch on no
 reserve(blocks_of, may_grow, budget) storage for the blocks a scatter will touch; observed_count();
 active_blocks(); compact(field_key_lo, priors, rule) the observed voxels' keys, counts and posterior
 tables; clear(); address (how kernels locate voxels, kernels/address.py); describe() the layout
-for stats; indexed_by_key (whether `field` is indexed by voxel key); downsamples_on_host (whether
-scans are down-sampled in numpy: the scratch-grid passes need pointer SNodes). How a layout builds its
+for stats; indexed_by_key (whether `field` is indexed by voxel key). How a layout builds its
 arenas is said by the class attributes and class methods of kernels/grid.Grid (pointer_levels,
 block_table, sized_ahead, span, check_request, slot_serves, new_arena), which each type sets here.
 
@@ -33,7 +32,6 @@ class PointerGrid(Grid):
     sized_ahead = True
     slots_per_arena = SLOTS_PER_ARENA
     indexed_by_key = True
-    downsamples_on_host = False
 
     @classmethod
     def span(cls, dim: int, leaf: int) -> int:
@@ -109,7 +107,6 @@ class _NumberedBlocks(Grid):
     """Dense leaf blocks numbered row-major over the arena's grid of blocks: extraction takes per-block
     row offsets from the host and needs no atomic (OpenGL has no 64-bit ones)."""
 
-    downsamples_on_host = True
 
     def blocks_in_use(self) -> int:
         """How many of the numbered blocks hold storage."""

@@ -33,13 +33,15 @@ def taichi_runtime(request):
 
 
 @pytest.fixture(autouse=True)
-def scratch_grid_downsampling(monkeypatch):
-    """Scans are down-sampled on the scratch grid however few their points, so that the engine tests
-    exercise its kernels (tibki down-samples small point sets in numpy, its twin: HOST_DOWNSAMPLING_POINTS;
-    tests/test_training.py checks that rule on its own)."""
+def cell_table_downsampling(monkeypatch):
+    """Scans are down-sampled by the cell table however few or sparse their points, so that the engine tests
+    exercise its kernels (tibki down-samples small or sparse point sets in numpy, its twin:
+    HOST_DOWNSAMPLING_POINTS, cell_table.POOL_CELLS_PER_POINT; tests/test_training.py checks those rules)."""
     from tibki.core import training
+    from tibki.kernels import cell_table
 
     monkeypatch.setattr(training, "HOST_DOWNSAMPLING_POINTS", 0)
+    monkeypatch.setattr(cell_table, "POOL_CELLS_PER_POINT", float("inf"))
 
 
 @pytest.fixture

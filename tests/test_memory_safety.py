@@ -61,20 +61,44 @@ def test_random_scans_match_the_oracle(make_map, seed, resolution, ell_voxels, o
     assert assert_counts_close(oracle_keys, oracle, keys, counts, rtol=1e-4, atol=1e-6) >= len(oracle_keys) > 0
 
 
-def test_a_slot_that_was_not_marked_is_counted_and_not_written(make_map):
-    """ACCUMULATE on cells MARK never numbered: every point is reported bad, nothing is written."""
-    from tibki.kernels import downsample
+def test_the_cell_table_counts_each_bad_index_and_writes_nothing_through_it(make_map):
+    """Each pass of the down-sampling's cell table fed an index it must not use (a cell outside the box,
+    a block past the table or without a slot, a place past its block, a cell number past the sums, a
+    label past the counts): counted in `bad`, nothing written through it."""
+    from tibki.kernels import cell_table as ct
 
-    m = make_map(MapConfig(layout="pointer"))
-    builder = m._builder
-    points = np.array([[1.03, 2.07, 0.5], [4.2, -3.3, 0.1]], np.float32)
-    builder._cover(np.zeros(3, np.float32), points)
-    grid = builder._scratch()
-    sums, label_counts, bad = np.zeros((1, 3)), np.zeros((1, 2), np.int32), np.zeros(3, np.int32)
-    downsample.visit_points(grid.field, points, np.ones(2, np.int32), downsample.ACCUMULATE, builder._inv_ds,
-                            grid.field_key_lo, sums, label_counts, grid.next_mark(), 1, bad)
-    builder.destroy()
-    assert bad.tolist() == [0, 2, 0]
+    make_map(MapConfig(layout="pointer"))
+    if not ct.supported():
+        pytest.skip("this backend reduces cells in numpy: it has no cell table")
+    points = np.array([[0.05, 0.05, 0.05], [0.15, 0.05, 0.05], [0.05, 0.25, 0.05], [9.0, 9.0, 9.0]], np.float32)
+    inv_ds, key_lo, extent, per_axis = np.float32(10.0), np.zeros(3, np.int32), np.full(3, 8, np.int32), \
+        np.ones(3, np.int32)
+    table, bad = np.zeros(1, np.int32), np.zeros(len(ct.BAD_NAMES), np.int32)
+    block_of, place_of = np.empty(4, np.int32), np.empty(4, np.int32)
+    ct.locate_cells(points, inv_ds, key_lo, extent, per_axis, table, block_of, place_of, bad, 3)
+    assert bad.tolist() == [1, 0, 0, 0] and block_of.tolist() == [0, 0, 0, -1] and table.tolist() == [1]
+    assert place_of[:3].tolist() == [0, 64, 16]  # row-major in the 8³ block: (0,0,0), (1,0,0), (0,2,0)
+
+    pool = np.zeros((1, 512), np.int32)
+    table[0], bad[:] = 0, 0  # block 0 marked but given no slot: all three points refused
+    ct.mark_cells(block_of, place_of, table, pool, bad)
+    assert bad[ct.BAD_BLOCK] == 3 and not pool.any()
+    table[0] = 1
+    bad[:] = 0
+    ct.mark_cells(np.array([0, 5, 0, -1], np.int32), np.array([0, 8, 600, 0], np.int32), table, pool, bad)
+    assert bad.tolist() == [0, 2, 0, 0] and np.flatnonzero(pool).tolist() == [0]
+
+    pool[0, 0] = 3  # a cell number past the sums' rows
+    sums, label_counts = np.zeros((2, 3)), np.zeros((2, 2), np.int32)
+    bad[:] = 0
+    ct.accumulate(points[:2], np.array([1, 1], np.int32), np.array([0, 0], np.int32), np.array([0, 0], np.int32),
+                  table, pool, 1, sums, label_counts, bad, 3)
+    assert bad[ct.BAD_NUMBER] == 2
+    pool[0, 0] = 1
+    bad[:] = 0
+    ct.accumulate(points[:2], np.array([2, -1], np.int32), np.array([0, 0], np.int32), np.array([0, 0], np.int32),
+                  table, pool, 1, sums, label_counts, bad, 3)
+    assert bad[ct.BAD_LABEL] == 2
     assert not sums.any() and not label_counts.any()
 
 

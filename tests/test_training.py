@@ -149,70 +149,90 @@ def test_free_span_keeps_only_samples_near_the_hit(make_map):
         MapConfig(free_span=0.0)
 
 
-def needs_scratch_grid():
-    """Skip on backends without pointer SNodes: there cells are reduced in numpy (no scratch grid)."""
-    from tibki.core.runtime import pointer_snodes_supported
-
-    if not pointer_snodes_supported():
-        pytest.skip("this backend reduces cells in numpy: it has no scratch grid")
+def training_rows(train):
+    """A training set's (x, y[, z], label) rows, sorted."""
+    table = np.column_stack([train.points, train.labels])
+    return table[np.lexsort(table.T[::-1])]
 
 
-def scratch_slot_blocks(dim: int = 3) -> int:
-    """Leaf blocks held by the slot of the down-sampling scratch arena that the last build gave back
-    (slots are taken last in, first out)."""
-    from tibki.kernels import extract
-    from tibki.kernels import grid as grids
+def needs_cell_table():
+    """Skip on backends without f64 atomics: there cells are reduced in numpy (no cell table)."""
+    from tibki.kernels import cell_table
 
-    arena = next(a for a in grids._arenas if a.tree is not None and a.channels == 0 and a.dim == dim
-                 and a.layout == "pointer")
-    lo = arena.free_slots[-1] * arena.slot_shape[0]
-    return int(extract.count_blocks(arena.levels[-1], arena.leaf, lo, lo + arena.slot_shape[0]))
+    if not cell_table.supported():
+        pytest.skip("this backend reduces cells in numpy: it has no cell table")
 
 
-def test_cells_left_by_earlier_scans_change_nothing(make_map, rng):
-    # The scratch grid is not cleared after every scan: each pass marks its cells with a mark of its
-    # own. Overlapping scans whose boxes (and so the grid's key offset) differ must each still give
-    # the numpy recipe's training set, and a clear comes once the stale blocks outnumber a scan's.
-    needs_scratch_grid()
-    cfg = recipe(ds_resolution=0.1, free_resolution=0.3)
-    m = make_map(cfg)
-    origins = [np.array([0.3, -0.2, 1.1]), np.array([0.85, 0.4, 1.1]), np.array([0.3, -0.2, 1.1])]
-    for i, origin in enumerate(origins):
-        directions = rng.normal(size=(600, 3))
-        directions /= np.linalg.norm(directions, axis=1, keepdims=True)
-        points = (origin + directions * rng.uniform(0.5, 3.0 + i, (600, 1))).astype(np.float32)
-        train = m.training_from_scan(points, origin=origin)
-        assert_recipe_training(train, voxel_centroids_reference(points, 0.1).astype(np.float32), origin,
-                               free_res=0.3, ds=0.1)
-    kept = scratch_slot_blocks()
-    assert kept > 0  # overlapping scans of one map: the stale cells stayed
-    m.training_from_scan([[5.0, 5.0, 1.0]], origin=[5.0, 4.5, 1.0])  # a tiny scan: the stale blocks dominate
-    assert scratch_slot_blocks() == 0 < kept
+def cell_table_case(rng, n: int = 20000, dim: int = 3):
+    """Points of a few clusters (many per cell, cells on block edges and box faces) with labels 0 … 3,
+    and the cell box that the training builder would cover them with at ds 0.1."""
+    centres = rng.uniform(-3.0, 3.0, (12, dim))
+    points = (centres[rng.integers(0, len(centres), n)] + rng.normal(0.0, 0.15, (n, dim))).astype(np.float32)
+    points[:200] = np.round(points[:200] / 0.1) * 0.1  # on cell faces
+    inv_ds = np.float32(1.0) / np.float32(0.1)
+    cell_lo = np.floor(points.min(0) * inv_ds)
+    cell_hi = np.floor(points.max(0) * inv_ds)
+    return points, rng.integers(0, 4, n).astype(np.int32), inv_ds, (cell_lo - 1).astype(np.int32), \
+        (cell_hi - cell_lo + 3).astype(np.int64)
 
 
-def test_another_map_takes_a_scratch_slot_cleared(make_map, rng):
-    # Stale cells only serve the consecutive builds of one map: a map that takes a slot another map
-    # gave back marked clears it first, and then keeps just its own cells.
-    needs_scratch_grid()
-    cfg = recipe(ds_resolution=0.1, free_resolution=0.3)
-    first, second = make_map(cfg), make_map(cfg)
-    directions = rng.normal(size=(2000, 3))
+@pytest.mark.parametrize("dim", [2, 3])
+def test_cell_table_gives_the_numpy_twins_cells_in_a_fixed_order(make_map, rng, dim):
+    """downsample_cells: the same centroids (bit for bit) and majority labels as host_cell_centroids, with
+    a lead weight; the same arrays, in the same order, however often it runs."""
+    from tibki.core.training import host_cell_centroids
+    from tibki.kernels import cell_table
+
+    make_map(MapConfig(dim=dim))  # (Taichi initialised by the fixture)
+    needs_cell_table()
+    points, labels, inv_ds, key_lo, extent = cell_table_case(rng, dim=dim)
+    centroids, majority, failed = cell_table.downsample_cells(points, labels, inv_ds, key_lo, extent, 4, 7)
+    assert failed == {}
+    weights = np.ones(len(points), np.int64)
+    weights[0] = 7
+    twin_centroids, twin_majority = host_cell_centroids(points, labels, inv_ds, 4, weights=weights)
+    assert 100 < len(centroids) < len(points) // 2  # cells hold many points
+    mine = np.column_stack([centroids, majority])
+    twin = np.column_stack([twin_centroids, twin_majority])
+    np.testing.assert_array_equal(mine[np.lexsort(mine.T[::-1])], twin[np.lexsort(twin.T[::-1])])
+    again = cell_table.downsample_cells(points, labels, inv_ds, key_lo, extent, 4, 7)
+    np.testing.assert_array_equal(again[0], centroids)
+    np.testing.assert_array_equal(again[1], majority)
+
+
+def test_a_scan_too_large_for_the_cell_table_is_reduced_in_numpy(make_map, rng, monkeypatch):
+    """Past MAX_TABLE_BLOCKS (the scan's box), MAX_POOL_CELLS (its touched blocks) or POOL_CELLS_PER_POINT
+    (sparse points) downsample_cells declines, and the builder reduces the cells in numpy: the same training set."""
+    from tibki.core import training
+    from tibki.kernels import cell_table
+
+    m = make_map(recipe(ds_resolution=0.1, free_resolution=0.3, max_range=6.0))
+    needs_cell_table()
+    origin = np.array([0.3, -0.2, 1.1])
+    directions = rng.normal(size=(3000, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
-    first.training_from_scan((directions * rng.uniform(1.0, 6.0, (2000, 1))).astype(np.float32), origin=[0, 0, 0])
-    left = scratch_slot_blocks()
-    second.training_from_scan((directions[:50] * 0.5).astype(np.float32), origin=[0, 0, 0])
-    assert 0 < scratch_slot_blocks() < left
+    points = (origin + directions * rng.uniform(0.2, 5.0, (3000, 1))).astype(np.float32)
+    on_table = m.training_from_scan(points, origin=origin)
+    calls = []
+    host = training.host_cell_centroids
+    monkeypatch.setattr(training, "host_cell_centroids", lambda *a, **k: calls.append(len(a[0])) or host(*a, **k))
+    for limit, value in (("MAX_TABLE_BLOCKS", 10), ("MAX_POOL_CELLS", 10), ("POOL_CELLS_PER_POINT", 0.01)):
+        calls.clear()
+        with monkeypatch.context() as patch:
+            patch.setattr(cell_table, limit, value)
+            in_numpy = m.training_from_scan(points, origin=origin)
+        assert calls[0] == len(points) and len(calls) == 2  # the hits, then the free samples
+        np.testing.assert_array_equal(training_rows(in_numpy), training_rows(on_table))
 
 
 def test_small_point_sets_are_downsampled_in_numpy_with_the_same_result(make_map, rng, monkeypatch):
-    """Up to HOST_DOWNSAMPLING_POINTS a scan's points are reduced by host_cell_centroids, not on the
-    scratch grid; the training set is the same set of points and labels either way (the passes' twin)."""
+    """Up to HOST_DOWNSAMPLING_POINTS a scan's points are reduced by host_cell_centroids, not by the
+    cell table; the training set is the same set of points and labels either way (the kernels' twin)."""
     from tibki.core import training
 
     cfg = recipe(num_class=4, ds_resolution=0.1, free_resolution=0.3, max_range=6.0)
     m = make_map(cfg)
-    if m.storage.downsamples_on_host:
-        pytest.skip("this backend's layout has no scratch grid: every scan is down-sampled in numpy")
+    needs_cell_table()
     origin = np.array([0.3, -0.2, 1.1])
     directions = rng.normal(size=(3000, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
@@ -221,15 +241,11 @@ def test_small_point_sets_are_downsampled_in_numpy_with_the_same_result(make_map
     calls = []
     host = training.host_cell_centroids
     monkeypatch.setattr(training, "host_cell_centroids", lambda *a, **k: calls.append(len(a[0])) or host(*a, **k))
-    on_grid = m.training_from_scan(points, origin=origin, labels=labels)  # HOST_DOWNSAMPLING_POINTS 0 (conftest)
+    on_table = m.training_from_scan(points, origin=origin, labels=labels)  # HOST_DOWNSAMPLING_POINTS 0 (conftest)
     assert calls == []
     monkeypatch.setattr(training, "HOST_DOWNSAMPLING_POINTS", 262144)
     in_numpy = m.training_from_scan(points, origin=origin, labels=labels)
     assert calls and calls[0] == len(points)  # the hits, then the free samples (fewer than the limit here)
 
-    def rows(train):
-        table = np.column_stack([train.points, train.labels])
-        return table[np.lexsort(table.T[::-1])]
-
-    assert len(in_numpy.points) == len(on_grid.points) > len(points) // 2
-    np.testing.assert_array_equal(rows(in_numpy), rows(on_grid))
+    assert len(in_numpy.points) == len(on_table.points) > len(points) // 2
+    np.testing.assert_array_equal(training_rows(in_numpy), training_rows(on_table))

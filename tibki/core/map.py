@@ -91,7 +91,7 @@ class BKIMap:
         self._inner_lo, self._inner_hi = local_lo + margin, local_hi - margin  # local metres
         self._priors = np.asarray(cfg.class_priors, np.float32)
         self._state_rule = np.asarray(cfg.state_rule_vector(), np.float32)
-        self._builder = TrainingBuilder(cfg, host_downsampling=self._grid.downsamples_on_host)
+        self._builder = TrainingBuilder(cfg)
         self._binned = BinnedScatter() if running_arch() == "cpu" else None  # the CPU's update (kernels/binned_scatter.py)
         self._models = MapModels.none()
         self._model_grid_request = (layout, n_vox, key_lo, default_voxels)  # what a model's own grid covers
@@ -120,7 +120,6 @@ class BKIMap:
         self._release()
 
     def _release(self) -> None:
-        self._builder.destroy()
         if getattr(self, "_models", None) is not None:
             self._models.destroy()
         if self._grid is not None:
@@ -163,6 +162,13 @@ class BKIMap:
     def to_local(self, points) -> np.ndarray:
         """World coordinates (float64) → the map's local frame, float64: x − origin_m."""
         return np.asarray(points, dtype=np.float64) - self.origin_m
+
+    def _local_float32(self, points: np.ndarray) -> np.ndarray:
+        """to_local(points) as float32; float32 points of a map at the origin as they are (x − 0 is x, and the
+        float64 round trip costs more than a scan's update)."""
+        if points.dtype == np.float32 and not self._origin_key.any():
+            return points
+        return self.to_local(points).astype(np.float32)
 
     def view(self):
         """A MapView: @ti.func lookups and ray casts of this map for the host's own Taichi kernels."""
@@ -309,9 +315,9 @@ class BKIMap:
         check_out_of_extent(out_of_extent)
         points = as_points(points, self.dim)
         labels = as_labels(labels, len(points), 0, self.num_class)
-        if not np.all(np.isfinite(points)):
+        if not np.isfinite(points).all():
             raise ScanError(f"training points must be finite: {int((~np.isfinite(points)).any(1).sum())} are not")
-        points = self.to_local(points)
+        points = self._local_float32(points)
         points, labels, _ = self._finite_inside(points, labels, out_of_extent, ScanStats(), "training point(s)")
         self._scatter(points, labels)
         return len(points)

@@ -4,22 +4,16 @@
 (centroid per cell, majority label); 3. drop down-sampled hits beyond max_range
 (optionally keeping their beams as free space up to max_range); 4. free samples along
 each kept beam at d = r, 2r, … < range, one at range − r, and the origin; 5. voxel-
-down-sample the free samples. The passes are Taichi kernels over a scratch sparse grid.
+down-sample the free samples. Large point sets are down-sampled by Taichi kernels over a dense table
+of cell blocks (kernels/cell_table.py), small ones in numpy (host_cell_centroids, the kernels' twin).
 """
-import itertools
 from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
 
-import taichi as ti
-
+from ..kernels import cell_table
 from ..kernels import downsample as ds_kernels
-from ..kernels.grid import Grid, release_grid
-from ..kernels.hashed import blocks_in_box, unique_blocks
-from ..kernels.pointer_memory import PointerMemoryError
-from ..kernels.storage import PointerGrid, make_grid
-from .runtime import budget_hint, grid_budget
 
 
 @dataclass
@@ -62,7 +56,7 @@ def _cut_beams(ends: np.ndarray, origin: np.ndarray, max_range: float) -> np.nda
 def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labels: int, values=None,
                         weights=None):
     """(centroids float32, majority labels) per cell floor(x · inv_ds) (float32 arithmetic, as the
-    kernels); sums in float64; ties go to the lowest label. The numpy twin of the scratch-grid passes.
+    kernels); sums in float64; ties go to the lowest label. The numpy twin of kernels/cell_table.py.
 
     With values ((N, m), e.g. scene flow) a third result: their mean per cell, float32, over all the
     cell's points (as PCL's VoxelGrid averages every field). weights (N,) integers count each point
@@ -88,32 +82,27 @@ def host_cell_centroids(points: np.ndarray, labels: np.ndarray, inv_ds, num_labe
     return result + (means.astype(np.float32),)
 
 
-_BUILDERS = itertools.count()
-# Blocks of stale cells a scratch grid may keep beyond twice what a build marks before it is cleared.
-STALE_BLOCKS_KEPT = 256
-# Point sets down-sampled in numpy (host_cell_centroids, the scratch-grid passes' twin) rather than on the grid.
-HOST_DOWNSAMPLING_POINTS = 262144
+# Point sets of at most this many points are down-sampled in numpy (host_cell_centroids, the cell table's twin):
+# below it the kernels' launches and tables cost more than numpy's sort. (A 64 × 2048 scan's 131,072 hits, 2
+# threads: 48–50 ms for the training set with the table against 59–62 with numpy.)
+HOST_DOWNSAMPLING_POINTS = 65536
 
 
 class TrainingBuilder:
-    """Turns scans into training sets; owns a scratch pointer grid at ds_resolution."""
+    """Turns scans into training sets."""
 
     def __init__(self, config, host_downsampling: bool = False):
         self.config = config
-        # without pointer SNodes (the map's layout says so) cells are reduced in numpy, with the same arithmetic
-        self.host_downsampling = host_downsampling
+        # where the backend cannot run the cell table (no f64 atomics) cells are reduced in numpy, with the same arithmetic
+        self.host_downsampling = host_downsampling or not cell_table.supported()
         self.dim = config.dim
         self.ds = float(config.ds_resolution)
-        self._grid: Grid = None
-        # blocks the scratch grid held at the last numbering, and the most any pass of this build marked
-        self._blocks_held = self._blocks_marked = 0
-        self._owner = next(_BUILDERS)  # who left a scratch slot's cells marked (Grid.take_for)
         self._inv_ds = np.float32(1.0) / np.float32(self.ds) if self.ds > 0 else np.float32(1.0)
         self._key_lo = np.zeros(self.dim, np.int32)
         self._extent = np.ones(self.dim, np.int64)
 
     def _cover(self, origin: np.ndarray, *ends: np.ndarray) -> None:
-        # The scratch grid covers this scan's cells only (free samples lie between origin and ends).
+        # The cell table covers this scan's cells only (free samples lie between origin and ends).
         if self.ds > 0:
             # floor(x · inv_ds) is monotonic in x, so the corner cells come from the corner points
             # (column by column: numpy's min(axis=0) of an (N, 3) float32 array is several times slower)
@@ -125,29 +114,6 @@ class TrainingBuilder:
             self._key_lo = (cell_lo - 1).astype(np.int32)
             self._extent = (cell_hi - cell_lo + 3).astype(np.int64)
 
-    def _scratch(self) -> Grid:
-        # Taken from the pool for one build() only, so every map of this geometry shares one tree.
-        if self._grid is None:
-            try:  # (only device down-sampling uses it: host down-sampling and free samples never do)
-                self._grid = make_grid(PointerGrid, self.dim, self._extent, self._key_lo, 0, ti.i32, round_up=True,
-                                       budget=grid_budget())
-                self._grid.take_for(self._owner)
-            except RuntimeError as exc:
-                raise RuntimeError(budget_hint(exc)) from None
-        return self._grid
-
-    def destroy(self) -> None:
-        """Return the scratch grid to its arena; cleared only once the blocks earlier passes left behind
-        outnumber this build's (passes mark cells with marks of their own, so stale cells do no harm:
-        they only lengthen the numbering's sweep, and clearing a tree costs more than a small scan)."""
-        if self._grid is not None:
-            stale = self._blocks_held > 2 * self._blocks_marked + STALE_BLOCKS_KEPT
-            if not stale:
-                self._grid.leave_marked(self._owner)
-            release_grid(self._grid, cleared=not stale)
-            self._grid = None
-            self._blocks_held = self._blocks_marked = 0
-
     # --- the recipe -------------------------------------------------------------
     def build(self, hits: np.ndarray, origin: np.ndarray, labels: np.ndarray, stats: ScanStats,
               free_beams: np.ndarray = None, flow: np.ndarray = None) -> TrainingSet:
@@ -158,10 +124,7 @@ class TrainingBuilder:
         """
         if free_beams is None:
             free_beams = np.empty((0, self.dim), np.float32)
-        try:
-            return self._build(hits, origin, labels, stats, free_beams.astype(np.float32), flow)
-        finally:
-            self.destroy()
+        return self._build(hits, origin, labels, stats, free_beams.astype(np.float32), flow)
 
     def _build(self, hits, origin, labels, stats, free_beams, flow) -> TrainingSet:
         cfg = self.config
@@ -197,18 +160,20 @@ class TrainingBuilder:
         """Centroid and majority label per ds_resolution cell (points[0] counts lead_weight times)."""
         points = np.ascontiguousarray(points, dtype=np.float32)
         labels = np.ascontiguousarray(labels, dtype=np.int32)
-        # Up to HOST_DOWNSAMPLING_POINTS numpy's sort-based twin is faster than the scratch grid's passes,
-        # whose sweep over every leaf block it holds does not shrink with the points (measured: 9 vs 22 ms
-        # for a 131k-point scan on 2 threads); the grid wins on the millions of free samples (95 vs 304 ms).
-        if self.host_downsampling or len(points) <= HOST_DOWNSAMPLING_POINTS or not self._scratch_can_take(points):
-            weights = None
-            if lead_weight != 1:
-                weights = np.ones(len(points), np.int64)
-                weights[0] = lead_weight
-            return host_cell_centroids(points, labels, self._inv_ds, num_class, weights=weights)
-        return self._reduce_cells(num_class, lambda mode, sums, label_counts, mark, bad: ds_kernels.visit_points(
-            self._scratch().field, points, labels, mode, self._inv_ds, self._scratch().field_key_lo, sums,
-            label_counts, mark, int(lead_weight), bad))
+        # Up to HOST_DOWNSAMPLING_POINTS numpy's sort-based twin is faster than the kernels' passes.
+        if not self.host_downsampling and len(points) > HOST_DOWNSAMPLING_POINTS:
+            result = cell_table.downsample_cells(points, labels, self._inv_ds, self._key_lo, self._extent, num_class,
+                                                 lead_weight)
+            if result is not None:  # (None: the scan's box or its touched blocks are too large for the table)
+                centroids, majority, failed = result
+                if failed:
+                    raise InternalKernelError(f"down-sampling: {failed}")
+                return centroids, majority
+        weights = None
+        if lead_weight != 1:
+            weights = np.ones(len(points), np.int64)
+            weights[0] = lead_weight
+        return host_cell_centroids(points, labels, self._inv_ds, num_class, weights=weights)
 
     def free_samples(self, beam_ends: np.ndarray, origin: np.ndarray, hit_beams: int) -> np.ndarray:
         """Free-space samples of the beams origin → beam_ends, down-sampled when ds_resolution > 0.
@@ -252,48 +217,6 @@ class TrainingBuilder:
             raise InternalKernelError(f"free samples: {int(bad[0])} beam(s) gave another number of samples when "
                                       f"written than when counted")
         return out[:total], max(weight, 1)
-
-    def _reduce_cells(self, num_labels: int, visit):
-        """Mark cells, number them, accumulate sums and label counts, return centroids and labels."""
-        grid = self._scratch()
-        no_sums, no_counts = np.zeros((1, self.dim)), np.zeros((1, num_labels), np.int32)
-        bad = np.zeros(3, np.int32)
-        mark = grid.next_mark()
-        visit(ds_kernels.MARK, no_sums, no_counts, mark, bad)
-        counter = np.zeros(3, np.int32)
-        ds_kernels.number_slots(grid.field, grid.blocks, grid.leaf, counter, grid.index_lo, grid.index_hi, mark)
-        cells = int(counter[0])
-        self._blocks_held, self._blocks_marked = int(counter[1]), max(self._blocks_marked, int(counter[2]))
-        if cells:
-            sums = np.zeros((cells, self.dim), np.float64)
-            label_counts = np.zeros((cells, num_labels), np.int32)
-            visit(ds_kernels.ACCUMULATE, sums, label_counts, mark, bad)
-        if bad.any():
-            raise InternalKernelError(f"down-sampling: {int(bad[0])} point(s) outside the scratch grid, "
-                                      f"{int(bad[1])} slot(s) not numbered, {int(bad[2])} label(s) outside "
-                                      f"0…{num_labels - 1}")
-        centroids = np.empty((cells, self.dim), np.float32)
-        labels = np.empty(cells, np.int32)
-        if cells:
-            ds_kernels.finish_centroids(sums, label_counts, centroids, labels)
-        return centroids, labels
-
-
-    def _scratch_can_take(self, points: np.ndarray) -> bool:
-        """Whether Taichi's pointer memory can take the scratch blocks of these points' cells (else the
-        cells are reduced in numpy, with the same arithmetic: kernels/pointer_memory.py)."""
-        grid = self._scratch()
-        key_lo = self._key_lo.astype(np.int64)
-
-        def blocks_of(leaf):
-            return unique_blocks((np.floor(points * self._inv_ds).astype(np.int64) - key_lo) // leaf)
-
-        try:
-            grid.reserve(blocks_of, budget=grid_budget(),
-                         bound_of=lambda leaf: blocks_in_box(points, self._inv_ds, key_lo, 0.0, leaf, grid.shape))
-        except PointerMemoryError:
-            return False
-        return True
 
 
 class InternalKernelError(RuntimeError):
