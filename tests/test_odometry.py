@@ -74,6 +74,7 @@ def town_drive(tmp_path_factory):
     return folder, true, root / "true_poses.txt", moved
 
 
+@pytest.mark.slow  # (a 54-scan drive registered and fused twice: kept out of the default run's 10 minutes)
 def test_drive_placed_by_odometry_matches_the_true_poses_and_their_map(town_drive, tmp_path):
     pytest.importorskip("small_gicp")
     from tibki import BKIMap
