@@ -26,6 +26,7 @@ and never written through.
 import numpy as np
 import taichi as ti
 
+from .downsample import finish_centroids
 from .scatter import Keys, Labels, Points
 
 EDGE = {2: 16, 3: 8}  # cells per axis of a block
@@ -150,8 +151,6 @@ def downsample_cells(points: np.ndarray, labels: np.ndarray, inv_ds: np.float32,
     order; point 0 counts lead_weight times. None when the box's blocks or the touched blocks' cells pass
     MAX_TABLE_BLOCKS, MAX_POOL_CELLS or POOL_CELLS_PER_POINT a point (the caller then reduces in numpy). When a
     check failed the centroids are empty."""
-    from .downsample import finish_centroids
-
     dim = points.shape[1]
     edge = EDGE[dim]
     blocks_per_axis = -(-np.asarray(extent, np.int64) // edge)

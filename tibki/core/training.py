@@ -91,10 +91,10 @@ HOST_DOWNSAMPLING_POINTS = 65536
 class TrainingBuilder:
     """Turns scans into training sets."""
 
-    def __init__(self, config, host_downsampling: bool = False):
+    def __init__(self, config):
         self.config = config
         # where the backend cannot run the cell table (no f64 atomics) cells are reduced in numpy, with the same arithmetic
-        self.host_downsampling = host_downsampling or not cell_table.supported()
+        self.host_downsampling = not cell_table.supported()
         self.dim = config.dim
         self.ds = float(config.ds_resolution)
         self._inv_ds = np.float32(1.0) / np.float32(self.ds) if self.ds > 0 else np.float32(1.0)
