@@ -112,3 +112,32 @@ def test_bench_startup_tiny(tmp_path):
     phases = report["phases_s"]
     assert report["scans"] == 3 and phases["total"] > 0
     assert phases["total"] >= sum(v for k, v in phases.items() if k != "total") - 1e-6  # the phases add up
+
+
+def test_study_dynamic_tiny(tmp_path):
+    """The dynamic study tunes on one small world and reports on another; its ghost causes add up."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "study_dynamic.py"
+    run = subprocess.run([sys.executable, str(script), "--tiny", "--candidates", "default,reach=0.5", "-o",
+                          str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    out = json.loads((tmp_path / "dynamic_study_tiny.json").read_text())
+    assert out["chosen"] in ("default", "reach=0.5") and len(out["tuning"]) == len(out["held_out"]) == 1
+    for row in out["tuning"] + out["held_out"]:
+        bki = row["maps"]["bki"]
+        assert bki["ghosts"] > 0 and bki["ghosts_removed"] == 0.0 and bki["static_auc_change"] == 0.0
+        assert row["maps"]["default"]["ghosts_removed"] > 0.5  # the scene-flow model removes most of them
+        for name, metrics in row["maps"].items():
+            causes = metrics.get("causes")
+            if causes and causes["ghosts"]:
+                assert causes["ghosts"] == metrics["ghosts"]
+                assert sum(causes.get(k, 0) for k in ("car fast", "car slow", "pedestrian fast", "pedestrian slow")) \
+                    == causes["ghosts"]
+                assert causes["seen free since"] + causes["unseen since"] == causes["ghosts"]
+                assert sum(causes[k] for k in ("within ell of a mover now", "within ell of the static scene",
+                                               "stood still there", "other")) == causes["ghosts"]
+    assert (tmp_path / "dynamic_study_tiny.md").read_text().count("| street:") == 4

@@ -110,7 +110,7 @@ class MapConfig:
     spatiotemporal: bool = False
     moving_classes: Optional[list] = None
     flow_ell: float = 0.5
-    flow_sf2: float = 16.0
+    flow_sf2: float = 64.0  # chosen on 12 moving worlds, reported on 24 others (benchmarks/study_dynamic.py)
     flow_reach: float = -1.0
     flow_gamma: float = 0.75
     free_sample: bool = True

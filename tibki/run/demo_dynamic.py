@@ -15,7 +15,7 @@ from ..io.fileio import write_json
 
 BKI, DBKI, FORGETTING = "bki", "d-bki", "forgetting"
 FORGET_HALF_LIFE = 2.0  # scans
-# D-BKI runs with tibki's defaults, which were chosen on this street (README, Dynamic scenes).
+# D-BKI runs with tibki's defaults (flow_sf2 chosen on a family of moving worlds: benchmarks/study_dynamic.py).
 COLUMN_LO, COLUMN_HI = 0.3, 1.8  # metres: topdown.png shows the voxels between, above the road up to the cars' tops
 SHOWN_ACROSS = 13.0     # metres either side of the street's axis in topdown.png (the buildings' backs)
 LABEL_CONFUSION = 0.05  # the share of points whose class is wrong (a segmentation network's mistakes)

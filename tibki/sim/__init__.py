@@ -7,6 +7,9 @@
 A world that moves: `tibki.sim.street()` is a DynamicWorld (movers on known paths); its scans
 carry the exact scene flow of every point (Scan.flow) and `world.at(t)` is the World at time t.
 `tibki.sim.town()` with `town_drive(world)` is a drive at a car's speed and a LiDAR's frame rate, for odometry.
+`tibki.sim.moving_scene(layout, seed, sensor)` is one of a family of moving worlds (a street, a crossing, a
+parking lot; cars that turn, stop and start, leave their places; a moving or a standing sensor), on which
+benchmarks/study_dynamic.py chooses and reports the scene-flow model's defaults.
 
     world = tibki.sim.street(scan_period=0.2)
     scans = tibki.sim.simulate(world, lidar, world.sensor_poses(20))
@@ -17,6 +20,7 @@ from .lidar import Lidar, simulate, simulate_scan
 from .moving import (CAR, DYNAMIC_CLASS_NAMES, DYNAMIC_NUM_CLASSES, MOVING_CLASSES, PEDESTRIAN, DynamicWorld, Mover,
                      Waypoints, straight)
 from .traffic import DYNAMIC_WORLDS, street
+from .scenes import moving_scene, scene_family
 from .town import town, town_drive
 from .trajectory import loop_trajectory, station_poses
 from .world import CLASS_NAMES, NUM_CLASSES, Primitive, World, make_world, WORLDS
@@ -25,4 +29,4 @@ from .writers import write_kitti, write_pcd_folder
 __all__ = ["Lidar", "simulate", "simulate_scan", "loop_trajectory", "station_poses", "CLASS_NAMES",
            "NUM_CLASSES", "Primitive", "World", "make_world", "WORLDS", "write_kitti", "write_pcd_folder", "CAR",
            "PEDESTRIAN", "DYNAMIC_CLASS_NAMES", "DYNAMIC_NUM_CLASSES", "MOVING_CLASSES", "DynamicWorld", "Mover",
-           "Waypoints", "straight", "DYNAMIC_WORLDS", "street", "town", "town_drive"]
+           "Waypoints", "straight", "DYNAMIC_WORLDS", "street", "town", "town_drive", "moving_scene", "scene_family"]

@@ -86,7 +86,7 @@ def simulate_scan(world, lidar: Lidar, pose, rng=None, index: int = 0) -> Scan:
         free_beams = (origin + directions[~returned] * lidar.max_range).astype(np.float32)
     flow = None
     if moving:
-        flow = world.flow_of(which[returned], time, world.scan_time(index + 1)).astype(np.float32)
+        flow = world.flow_of(which[returned], time, world.scan_time(index + 1), points).astype(np.float32)
     return Scan(points=points.astype(np.float32), pose=pose, labels=labels.astype(np.int64), timestamp=time,
                 world_frame=True, source=f"{world.name}:{world.seed} scan {index}", free_beams=free_beams, flow=flow)
 

@@ -54,13 +54,19 @@ class Waypoints:
         return np.array([np.interp(t, times, positions[:, axis]) for axis in range(3)])
 
     def heading(self, t: float) -> float:
-        """Yaw (rad) of the direction of travel at time t (of the segment t lies on; the first or
-        last segment outside the times; 0 for a single waypoint)."""
+        """Yaw (rad) of the direction of travel at time t: of the segment t lies on (the first or last
+        segment outside the times); while standing (a segment without horizontal motion), of the last
+        moving segment before it, else of the first after it; 0 when the path never moves."""
         if len(self.times) == 1:
             return 0.0
+        steps = np.diff(np.asarray(self.positions)[:, :2], axis=0)
+        moving = np.flatnonzero(np.hypot(steps[:, 0], steps[:, 1]) > 1e-9)
+        if len(moving) == 0:
+            return 0.0
         segment = int(np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2))
-        dx, dy = np.subtract(self.positions[segment + 1], self.positions[segment])[:2]
-        return math.atan2(dy, dx)
+        earlier = moving[moving <= segment]
+        segment = int(earlier[-1]) if len(earlier) else int(moving[0])
+        return math.atan2(steps[segment, 1], steps[segment, 0])
 
 
 def straight(start, velocity, duration: float = 60.0, t0: float = 0.0) -> Waypoints:
@@ -71,19 +77,35 @@ def straight(start, velocity, duration: float = 60.0, t0: float = 0.0) -> Waypoi
 
 @dataclass
 class Mover:
-    """A rigid primitive whose centre follows `path` (its own `center` is ignored); it translates,
-    keeping the primitive's yaw and pitch."""
+    """A rigid primitive whose centre follows `path` (its own `center` is ignored). It translates,
+    keeping the primitive's yaw and pitch; with `turns`, its yaw is the path's heading plus the
+    primitive's yaw (a car that steers round a corner; the heading is constant along each segment)."""
 
     primitive: Primitive
     path: Waypoints
+    turns: bool = False
+
+    def yaw_at(self, t: float) -> float:
+        """The solid's yaw (rad) at time t."""
+        return self.primitive.yaw + (self.path.heading(t) if self.turns else 0.0)
 
     def at(self, t: float) -> Primitive:
         """The primitive where it is at time t."""
-        return replace(self.primitive, center=tuple(self.path.at(t).tolist()))
+        return replace(self.primitive, center=tuple(self.path.at(t).tolist()), yaw=self.yaw_at(t))
 
-    def displacement(self, t0: float, t1: float) -> np.ndarray:
-        """(3,) displacement of every point of the solid from time t0 to t1 (pure translation)."""
-        return self.path.at(t1) - self.path.at(t0)
+    def displacement(self, t0: float, t1: float, points=None) -> np.ndarray:
+        """Displacement from time t0 to t1: (3,) of every point of a solid that does not turn; with
+        `points` (N, 3) on the solid at t0, (N, 3) of each: the rigid motion c1 + Rz(Δyaw)(p − c0) − p."""
+        c0, c1 = self.path.at(t0), self.path.at(t1)
+        if points is None:
+            return c1 - c0
+        points = np.asarray(points, np.float64).reshape(-1, 3)
+        turn = self.yaw_at(t1) - self.yaw_at(t0)
+        c, s = math.cos(turn), math.sin(turn)
+        offset = points - c0
+        moved = np.column_stack([c * offset[:, 0] - s * offset[:, 1], s * offset[:, 0] + c * offset[:, 1],
+                                 offset[:, 2]])
+        return c1 + moved - points
 
 
 @dataclass
@@ -128,16 +150,24 @@ class DynamicWorld:
         """The movers alone, where they are at time t (for the regions they have swept)."""
         return World([m.at(t) for m in self.movers], self.static.half_size, f"{self.name} movers@{t:g}s", self.seed)
 
-    def flow_of(self, which, t0: float, t1: float) -> np.ndarray:
+    def flow_of(self, which, t0: float, t1: float, points=None) -> np.ndarray:
         """(N, 3) displacement from t0 to t1 of the surface points on primitives `which` (indices
-        into at(t).primitives, as the ray caster returns them): a mover's displacement, 0 for static
-        primitives and for −1 (no surface)."""
+        into at(t0).primitives, as the ray caster returns them): a mover's displacement, 0 for static
+        primitives and for −1 (no surface). A mover that turns needs the points (N, 3) at t0: each
+        point's own rigid motion."""
         which = np.asarray(which, np.int64)
         statics = len(self.static.primitives)
         moves = np.zeros((statics + len(self.movers) + 1, 3))  # last row: no surface (index −1)
         for i, mover in enumerate(self.movers):
             moves[statics + i] = mover.displacement(t0, t1)
-        return moves[which]
+        flow = moves[which]
+        for i, mover in enumerate(self.movers):
+            if mover.turns:
+                if points is None:
+                    raise TibkiError(f"mover {i} of world '{self.name}' turns: its flow needs the points")
+                on = which == statics + i
+                flow[on] = mover.displacement(t0, t1, np.asarray(points)[on])
+        return flow
 
     def sensor_poses(self, scans: int, height: float = 1.7) -> list:
         """4×4 sensor-to-world poses at the first `scans` scan times along sensor_path, level,
@@ -155,7 +185,8 @@ class DynamicWorld:
         """The world as JSON text: the static world, the movers and their paths, the scan period."""
         return json.dumps({"name": self.name, "seed": self.seed, "scan_period": self.scan_period,
                            "static": json.loads(self.static.to_json()),
-                           "movers": [{"primitive": asdict(m.primitive), "path": asdict(m.path)} for m in self.movers],
+                           "movers": [{"primitive": asdict(m.primitive), "path": asdict(m.path), "turns": m.turns}
+                                      for m in self.movers],
                            "sensor_path": asdict(self.sensor_path) if self.sensor_path else None}, indent=1)
 
     def save(self, path) -> None:

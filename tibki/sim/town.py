@@ -90,8 +90,9 @@ def _clutter(rng, half: float, count: int = 400) -> list:
     return out
 
 
-def town(seed: int = 0, half: float = 40.0) -> World:
-    """The town (see the module's docstring), reproducible from its seed; `half` is half its width (m)."""
+def town(seed: int = 0, half: float = 40.0, clutter: int = 400) -> World:
+    """The town (see the module's docstring), reproducible from its seed; `half` is half its width (m),
+    `clutter` the number of small things off the carriageways."""
     rng = np.random.default_rng(seed)
     prims = [_ground(half)]
     for axis in (0, 1):
@@ -102,7 +103,7 @@ def town(seed: int = 0, half: float = 40.0) -> World:
                     rows = [_mirrored(p, axis) for p in rows]
                 prims += rows
         prims += _kerb_side(rng, axis, FRONT + 1.0, half)
-    prims += _clutter(rng, half)
+    prims += _clutter(rng, half, clutter)
     return World(prims, half, "town", seed)
 
 
