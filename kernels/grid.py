@@ -210,7 +210,7 @@ class Grid:
     layout = None  # its name (MapConfig.layout)
     pointer_levels = False  # pointer SNodes above the leaf blocks: Taichi's pointer pool and tree cap apply
     block_table = False  # blocks live in a pool and are found through a hash table (kernels/hashed.py)
-    sized_ahead = False  # new arenas are built larger than asked (round_up, at_least), so later grids fit
+    sized_ahead = False  # new arenas are built larger than asked (at_least), so later grids fit
     slots_per_arena = 1
 
     @classmethod
@@ -349,8 +349,6 @@ def deactivate_levels(levels: ti.template(), spans: ti.template(), lo: ti.i32, h
 
 # --- the pool of arenas --------------------------------------------------------------------
 SLOTS_PER_ARENA = 8
-# Smallest side of a rounded-up (scratch) grid: a 204 m cube at 0.1 m in 3-D, 1.6 km in 2-D.
-MIN_ROUNDED_SIDE = {2: 16384, 3: 2048}
 _arenas = []
 _trees_built = 0
 _undestroyed_trees = []  # kept referenced where the backend cannot destroy them
@@ -399,15 +397,14 @@ def _hashed_arena(grid_type, dim: int, channels: int, dtype, blocks: int, budget
     return arena
 
 
-def acquire_grid(grid_type, dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
+def acquire_grid(grid_type, dim: int, extent_voxels, key_lo, channels: int, dtype,
                  at_least=None, pool_blocks: int = 0, budget: GridBudget = DEFAULT_BUDGET) -> Grid:
     """An empty grid of grid_type (a layout of kernels/storage.py) covering extent_voxels voxels from
     key_lo: a free slot of a fitting arena, or a new arena (grid_type.new_arena).
 
-    round_up builds arenas of power-of-two cubes, so that later, larger requests still fit;
-    at_least (voxels per axis) is the smallest slot shape of a newly built arena. Both apply to layouts
-    whose arenas are sized ahead (grid_type.sized_ahead); pool_blocks is the smallest pool of a
-    block-table layout. Raises RuntimeError instead of building more pointer trees than
+    at_least (voxels per axis) is the smallest slot shape of a newly built arena, so that later, larger
+    requests still fit (layouts whose arenas are sized ahead: grid_type.sized_ahead); pool_blocks is the
+    smallest pool of a block-table layout. Raises RuntimeError instead of building more pointer trees than
     budget.max_trees, and ValueError where the layout refuses the request (grid_type.check_request).
     """
     leaf = leaf_block(dim, channels)
@@ -423,9 +420,6 @@ def acquire_grid(grid_type, dim: int, extent_voxels, key_lo, channels: int, dtyp
                 f"(max_trees={budget.max_trees}): Taichi 1.7.x crashes once a process has built some "
                 f"16-30 field trees (cf. taichi #8750). Each tree holds {SLOTS_PER_ARENA} maps of one rank "
                 f"and class count; destroy maps you no longer need, or use fewer kinds of map at once.")
-        if grid_type.sized_ahead and round_up:  # one power-of-two cube, large from the start
-            side = 1 << int(np.ceil(np.log2(max(max(needed), MIN_ROUNDED_SIDE[dim]))))
-            needed = (side,) * dim
         if grid_type.sized_ahead and at_least is not None:  # build for the common size, so later maps fit too
             needed = grid_shape(np.maximum(needed, at_least), grid_type.span(dim, leaf))
         arena = grid_type.new_arena(dim, needed, channels, dtype, pool_blocks, budget)

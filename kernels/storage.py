@@ -107,7 +107,6 @@ class _NumberedBlocks(Grid):
     """Dense leaf blocks numbered row-major over the arena's grid of blocks: extraction takes per-block
     row offsets from the host and needs no atomic (OpenGL has no 64-bit ones)."""
 
-
     def blocks_in_use(self) -> int:
         """How many of the numbered blocks hold storage."""
         return int(np.prod(self.block_counts()))
@@ -274,13 +273,13 @@ def default_layout():
     return PointerGrid if pointer_snodes_supported() else HashedPool
 
 
-def make_grid(grid_type, dim: int, extent_voxels, key_lo, channels: int, dtype, round_up: bool = False,
-              at_least=None, pool_blocks: int = 0, budget: GridBudget = DEFAULT_BUDGET) -> Grid:
+def make_grid(grid_type, dim: int, extent_voxels, key_lo, channels: int, dtype, at_least=None, pool_blocks: int = 0,
+              budget: GridBudget = DEFAULT_BUDGET) -> Grid:
     """An empty grid of a layout (a type of LAYOUTS, or its name); see grid.acquire_grid for the rest."""
     if isinstance(grid_type, str):
         grid_type = layout_named(grid_type)
-    return acquire_grid(grid_type, dim, extent_voxels, key_lo, channels, dtype, round_up=round_up,
-                        at_least=at_least, pool_blocks=pool_blocks, budget=budget)
+    return acquire_grid(grid_type, dim, extent_voxels, key_lo, channels, dtype, at_least=at_least,
+                        pool_blocks=pool_blocks, budget=budget)
 
 
 def _tables(count: int, dim: int, channels: int, priors, rule) -> tuple:

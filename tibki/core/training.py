@@ -122,11 +122,7 @@ class TrainingBuilder:
         free_beams (M, dim) are ends of beams without a return: free space only, cut at max_range.
         flow (N, dim): the hits' scene flow; down-sampled with them (the mean per cell), 0 for free samples.
         """
-        if free_beams is None:
-            free_beams = np.empty((0, self.dim), np.float32)
-        return self._build(hits, origin, labels, stats, free_beams.astype(np.float32), flow)
-
-    def _build(self, hits, origin, labels, stats, free_beams, flow) -> TrainingSet:
+        free_beams = np.empty((0, self.dim), np.float32) if free_beams is None else free_beams.astype(np.float32)
         cfg = self.config
         self._cover(origin, hits, free_beams)
         if self.ds > 0 and flow is not None:  # the cells' mean flow too: the numpy twin of the passes
