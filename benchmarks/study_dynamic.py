@@ -14,7 +14,10 @@ the voxel (a ray from that scan's origin reached the voxel's centre unblocked, w
 LiDAR's field of view).
 
     python benchmarks/study_dynamic.py [--tune-seeds 0] [--held-out-seeds 1 2] [--candidates default,...]
-           [--only street] [--tag dynamic_study] [-o benchmarks/results]
+           [--only street] [--tag dynamic_study] [-o benchmarks/results] [--flow estimate]
+
+With `--flow estimate` the held-out worlds are also fused by the defaults with the flow tibki.sceneflow
+estimates from the scans (map "estimated"), and the flow's end-point error is reported (issue 25, point 3).
 
 writes TAG.json and TAG.md (no timings: the fuse and score times are in the JSON
 for orientation only).
@@ -131,12 +134,40 @@ def ghost_causes(world, lidar, scans, keys, resolution: float, ell: float) -> di
     return out
 
 
-def study_world(spec, candidates, analyse: tuple, scans: int = SCENE_SCANS) -> dict:
-    """Fuse and score one world; ghost causes of the maps named in `analyse`."""
+ESTIMATED = "estimated"  # --flow estimate: the defaults with the flow tibki.sceneflow estimates from the scans
+
+
+def flow_error(scans, estimated) -> dict:
+    """End-point error (m) of the estimated flow against the exact flow, on the points of moving classes (the
+    only flow the model uses): mean, median and 90th percentile on points that move, mean on those that do
+    not (parked cars, mislabelled points of the static scene), and the mean speed of those that move."""
+    exact = np.concatenate([s.flow[np.isin(s.labels, sim.MOVING_CLASSES)] for s in scans]).astype(np.float64)
+    guess = np.concatenate([e.flow[np.isin(s.labels, sim.MOVING_CLASSES)] for s, e in zip(scans, estimated)])
+    error, speed = np.linalg.norm(guess - exact, axis=1), np.linalg.norm(exact, axis=1)
+    moves = speed > 0.01
+    def stat(f, values):
+        return float(f(values)) if len(values) else float("nan")
+    return {"points": int(len(error)), "moving": int(moves.sum()), "speed_mean": stat(np.mean, speed[moves]),
+            "epe_mean": stat(np.mean, error[moves]), "epe_median": stat(np.median, error[moves]),
+            "epe_p90": stat(lambda v: np.percentile(v, 90), error[moves]), "epe_still": stat(np.mean, error[~moves])}
+
+
+def study_world(spec, candidates, analyse: tuple, scans: int = SCENE_SCANS, estimate: bool = False) -> dict:
+    """Fuse and score one world; ghost causes of the maps named in `analyse`; with `estimate`, also the
+    defaults with estimated flow (map ESTIMATED) and the flow's end-point error."""
+    from tibki.sceneflow import with_estimated_flow
+
     started = time.perf_counter()
     world, lidar, scans = simulate(spec, scans)
     configs = configs_for(world, lidar, candidates)
     runs = [experiment.fuse_bki(scans, config, name) for name, config in configs.items()]
+    error = None
+    if estimate:
+        began = time.perf_counter()
+        estimated = with_estimated_flow(scans, sim.MOVING_CLASSES)
+        error = {**flow_error(scans, estimated), "seconds_estimate": time.perf_counter() - began}
+        runs.append(experiment.fuse_bki(estimated, configs["default"], ESTIMATED))
+        configs[ESTIMATED] = configs["default"]
     resolution = configs[BKI].resolution
     times = [s.timestamp for s in scans]
     results = score_dynamic({run.name: run.scored for run in runs}, world, resolution, times, baseline=BKI,
@@ -144,6 +175,8 @@ def study_world(spec, candidates, analyse: tuple, scans: int = SCENE_SCANS) -> d
     row = {"world": spec.name, "movers": len(world.movers), "points": int(sum(len(s.points) for s in scans)),
            "moving_points": int(sum(np.isin(s.labels, sim.MOVING_CLASSES).sum() for s in scans)),
            "maps": {}}
+    if error is not None:
+        row["flow_error"] = error
     union = union_of([pack_keys(run.scored.keys) for run in runs])
     motion = motion_truth(world, unpack_keys(union), resolution, times)
     ghosts = {}
@@ -214,6 +247,20 @@ def causes_table(rows, name) -> str:
     return "\n".join(lines)
 
 
+def error_table(rows) -> str:
+    """Markdown: the estimated flow's end-point error per world."""
+    keys = ("moving", "speed_mean", "epe_mean", "epe_median", "epe_p90", "epe_still", "seconds_estimate")
+    lines = ["| world | points that move | their mean speed (m/scan) | EPE mean | median | 90 % | EPE on still "
+             "points | estimate (s) |", "|" + "---|" * (len(keys) + 1)]
+    for row in rows:
+        e = row["flow_error"]
+        lines.append(f"| {row['world']} | {e['moving']} | " + " | ".join(f"{e[k]:.3f}" if k != "seconds_estimate"
+                                                                       else f"{e[k]:.1f}" for k in keys[1:]) + " |")
+    lines.append("| **mean** | | " + " | ".join(f"{np.nanmean([r['flow_error'][k] for r in rows]):.3f}"
+                                               for k in keys[1:]) + " |")
+    return "\n".join(lines)
+
+
 TINY_SCANS = 6  # --tiny: the street with a moving sensor and sparse beams, 6 scans (a smoke test)
 
 
@@ -227,6 +274,9 @@ def main(argv=None) -> dict:
     parser.add_argument("-o", "--outdir", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("--tag", default="dynamic_study", help="the results' file names: TAG.json, TAG.md")
     parser.add_argument("--tiny", action="store_true", help="one small world to tune on, one to hold out")
+    parser.add_argument("--flow", choices=("exact", "estimate"), default="exact",
+                        help="estimate: also fuse the held-out worlds with the flow tibki.sceneflow estimates "
+                             "(no tuning: the defaults), and report its end-point error")
     args = parser.parse_args(argv)
     scans = TINY_SCANS if args.tiny else SCENE_SCANS
     if args.tiny:
@@ -245,9 +295,11 @@ def main(argv=None) -> dict:
                for n, m in tuned[-1]["maps"].items()}, flush=True)
     chosen = pick(tuned, candidates) if tuned else "default"
     shown = ["default"] + ([chosen] if chosen != "default" else [])
+    estimate = args.flow == "estimate"
     held = []
     for spec in specs(args.held_out_seeds):
-        held.append(study_world(spec, shown, analyse=tuple(shown), scans=scans))
+        held.append(study_world(spec, shown, analyse=tuple(shown) + ((ESTIMATED,) if estimate else ()), scans=scans,
+                                estimate=estimate))
         print(json.dumps({k: v for k, v in held[-1].items() if k != "maps"}),
               {n: (round(m["ghosts_removed"], 3), round(m["moving_iou"], 3), round(m["static_auc_change"], 4))
                for n, m in held[-1]["maps"].items()}, flush=True)
@@ -255,15 +307,20 @@ def main(argv=None) -> dict:
     out = {"candidates": {c: candidate_fields(c) for c in candidates}, "chosen": chosen, "tuning": tuned, "held_out": held}
     (args.outdir / f"{args.tag}.json").write_text(json.dumps(out, indent=1))
     command = f"python benchmarks/study_dynamic.py --tune-seeds {' '.join(map(str, args.tune_seeds))} " \
-              f"--held-out-seeds {' '.join(map(str, args.held_out_seeds))} --candidates {args.candidates} --tag {args.tag}"
+              f"--held-out-seeds {' '.join(map(str, args.held_out_seeds))} --candidates {args.candidates} " \
+              f"--tag {args.tag}" + (" --flow estimate" if estimate else "")
     text = [f"# Dynamic study (`{command}`)\n",
             f"Chosen on the tuning worlds (seeds {args.tune_seeds}): **{chosen}**.\n"]
     if tuned:
         text += ["## Tuning worlds\n", table(tuned, candidates), "\nWhere the defaults' ghosts are:\n",
                  causes_table(tuned, "default")]
     if held:
-        text += [f"\n## Held-out worlds (seeds {args.held_out_seeds})\n", table(held, shown),
+        maps = shown + ([ESTIMATED] if estimate else [])
+        text += [f"\n## Held-out worlds (seeds {args.held_out_seeds})\n", table(held, maps),
                  "\nWhere the ghosts are:\n", causes_table(held, shown[-1])]
+        if estimate:
+            text += ["\nWith estimated flow, where the ghosts are:\n", causes_table(held, ESTIMATED),
+                     "\nThe estimated flow's end-point error (m, points of moving classes):\n", error_table(held)]
     (args.outdir / f"{args.tag}.md").write_text("\n".join(text) + "\n")
     print("\n".join(text))
     return out

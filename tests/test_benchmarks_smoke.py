@@ -115,15 +115,16 @@ def test_bench_startup_tiny(tmp_path):
 
 
 def test_study_dynamic_tiny(tmp_path):
-    """The dynamic study tunes on one small world and reports on another; its ghost causes add up."""
+    """The dynamic study tunes on one small world and reports on another, with estimated flow too; its ghost
+    causes add up."""
     import json
     import subprocess
     import sys
     from pathlib import Path
 
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "study_dynamic.py"
-    run = subprocess.run([sys.executable, str(script), "--tiny", "--candidates", "default,reach=0.5", "-o",
-                          str(tmp_path)], capture_output=True, text=True, timeout=600)
+    run = subprocess.run([sys.executable, str(script), "--tiny", "--candidates", "default,reach=0.5", "--flow",
+                          "estimate", "-o", str(tmp_path)], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-2000:]
     out = json.loads((tmp_path / "dynamic_study_tiny.json").read_text())
     assert out["chosen"] in ("default", "reach=0.5") and len(out["tuning"]) == len(out["held_out"]) == 1
@@ -140,4 +141,8 @@ def test_study_dynamic_tiny(tmp_path):
                 assert causes["seen free since"] + causes["unseen since"] == causes["ghosts"]
                 assert sum(causes[k] for k in ("within ell of a mover now", "within ell of the static scene",
                                                "stood still there", "other")) == causes["ghosts"]
-    assert (tmp_path / "dynamic_study_tiny.md").read_text().count("| street:") == 4
+    held = out["held_out"][0]
+    assert held["maps"]["estimated"]["ghosts_removed"] > 0.5  # with estimated flow too
+    error = held["flow_error"]
+    assert error["moving"] > 0 and 0 <= error["epe_median"] < error["speed_mean"]
+    assert (tmp_path / "dynamic_study_tiny.md").read_text().count("| street:") == 6  # 4 tables, and 2 of estimated flow

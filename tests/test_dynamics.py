@@ -296,3 +296,25 @@ def test_kitti_flow_in_the_lidar_frame_makes_the_map_of_world_frame_flow(tmp_pat
     got, want = from_reader.extract(), by_hand.extract()
     np.testing.assert_array_equal(got.keys, want.keys)
     np.testing.assert_allclose(got.counts, want.counts, rtol=1e-4, atol=1e-5)
+
+
+def test_fuse_with_estimated_flow_writes_a_map_and_says_how(tmp_path):
+    """`tibki fuse … --spatiotemporal --flow estimate` on a PCD folder without flow fields (issue 25, point 3)."""
+    import json
+
+    from tibki import sim
+    from test_readers import run_fuse
+    from test_sceneflow import write_unflowed_folder
+
+    world = sim.moving_scene("street", 0, "moving", scans=6)
+    scans = sim.simulate(world, sim.Lidar(beams=16, azimuths=512, max_range=20.0), world.sensor_poses(6), seed=0)
+    folder = write_unflowed_folder(scans, tmp_path / "street")
+    out = tmp_path / "out"
+    result = run_fuse(folder, "-o", out, "--spatiotemporal", "--num-class", str(world.num_classes),
+                      "--moving-classes", f"0,{sim.CAR},{sim.PEDESTRIAN}", "--flow", "estimate", "--max-range", "20")
+    assert result.exit_code == 0, result.output
+    assert "scene flow estimated from the scans" in result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert "cluster_gap" in json.dumps(summary)  # the estimation's settings are recorded
+    with np.load(out / "map.npz") as saved:
+        assert saved["temporal_flow"].max() > 0.5  # the cars' estimated speed reached the flow grid

@@ -66,3 +66,21 @@ def slices_figure(panels: list, path, resolution: float, height: float, lo, hi, 
     figure.colorbar(shown, ax=axes[0].tolist(), shrink=0.8, label=f"{label} {where or f'at z = {height:.2f} m'} (grey: unobserved)")
     _save(figure, path)
     plt.close(figure)
+
+
+def occupied_columns(keys, state, z_lo: int, z_hi: int):
+    """(keys at height z_lo, value) per (x, y) column of the voxels with z keys in [z_lo, z_hi]: 1 where
+    one of them is OCCUPIED, else 0 where one is FREE; columns with neither are left out."""
+    from ..kernels.keys import pack_keys, unpack_keys
+    from .compare import union_of
+    from .metrics import FREE, OCCUPIED
+
+    keys, state = np.asarray(keys), np.asarray(state)
+    pick = (keys[:, 2] >= z_lo) & (keys[:, 2] <= z_hi) & ((state == OCCUPIED) | (state == FREE))
+    columns = pack_keys(keys[pick, :2])
+    occupied = union_of([columns[state[pick] == OCCUPIED]])
+    seen = union_of([columns])
+    value = np.zeros(len(seen))
+    value[np.searchsorted(seen, occupied)] = 1.0
+    flat = unpack_keys(seen, 2)
+    return np.column_stack([flat, np.full(len(flat), z_lo)]), value

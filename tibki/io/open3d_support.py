@@ -1,8 +1,10 @@
-"""open3d, imported only where it is needed (reading PLY scans), with a one-line reason when it fails.
+"""open3d, imported only where it is needed (reading PLY scans, estimating scene flow), with a one-line reason when
+it fails.
 
 open3d's Linux wheel links the system library libusb-1.0, which a bare machine lacks: there
 `import open3d` raises `ImportError: libusb-1.0.so.0 ...` although pip installed it. Nothing else
-in tibki needs open3d: the simulator casts rays in Taichi and PLY files are written with trimesh.
+in tibki needs open3d (the simulator casts rays in Taichi, PLY files are written with trimesh) but
+`--flow estimate`, which clusters and registers objects with it.
 """
 from ..core.errors import TibkiError
 

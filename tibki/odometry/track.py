@@ -22,6 +22,7 @@ from ..core.errors import TibkiError
 from ..core.scan_input import apply_pose
 from ..evaluation.compare import union_of
 from ..kernels.keys import pack_keys
+from ..readers.scan import WrappedReader
 from .odometers import OdometrySettings, make_odometer
 
 MIN_OVERLAP = 0.5  # below this share of a scan's voxels seen by the scans before it, odometry lost track
@@ -154,27 +155,12 @@ def read_track(path, settings: OdometrySettings, first: int, count: int):
     return OdometryTrack(settings, first, poses) if len(poses) == count else None
 
 
-class PosedReader:
+class PosedReader(WrappedReader):
     """A reader's scans with the odometry's poses: each scan in its sensor frame with its tracked pose."""
 
     def __init__(self, reader, track: OdometryTrack):
-        self.reader, self.track = reader, track
-        self.dim, self.has_flow = reader.dim, getattr(reader, "has_flow", False)
-        self.has_timestamps = getattr(reader, "has_timestamps", False)
-
-    def __len__(self) -> int:
-        return len(self.reader)
-
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))
-
-    def __getattr__(self, name):  # the wrapped reader's files, policy, labels, …
-        if name == "reader":  # not set yet (a copy being made): no recursion
-            raise AttributeError(name)
-        return getattr(self.reader, name)
-
-    def source_of(self, index: int) -> str:
-        return self.reader.source_of(index)
+        super().__init__(reader)
+        self.track = track
 
     def summary(self) -> dict:
         """The reader's summary and the odometry's."""

@@ -18,7 +18,7 @@ from .. import import_lazily
 from ..core.errors import ScanError
 
 # name → the module of this package that defines it (imported on first use, see __getattr__)
-_LAZY = {"Scan": "scan", "ScanReader": "scan", "PcdFolder": "pcd", "KittiSequence": "kitti",
+_LAZY = {"Scan": "scan", "ScanReader": "scan", "ScanList": "scan", "PcdFolder": "pcd", "KittiSequence": "kitti",
          "default_label_folder": "kitti", "CarmenLog": "carmen", "DEFAULT_NO_RETURN": "carmen", "RosBag": "bag",
          "PointFolder": "point_folder"}
 
@@ -31,7 +31,7 @@ def _named(name: str):
 def __getattr__(name):
     return import_lazily(__name__, _LAZY, name, globals())
 
-__all__ = ["Scan", "PcdFolder", "KittiSequence", "CarmenLog", "RosBag", "PointFolder", "FORMATS", "READERS",
+__all__ = ["Scan", "ScanList", "PcdFolder", "KittiSequence", "CarmenLog", "RosBag", "PointFolder", "FORMATS", "READERS",
            "ReaderFormat", "detect_format", "open_dataset", "formats_help", "formats_taking"]
 
 

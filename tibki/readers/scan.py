@@ -95,6 +95,7 @@ class ScanReader:
     dim: int = 3  # the dimension of its scans (a 2-D laser log says 2)
     has_flow: bool = False  # whether its scans carry scene flow (Scan.flow), as a spatiotemporal map needs
     has_timestamps: bool = False  # whether Scan.timestamp is the scan's time in seconds (not its index)
+    estimates_flow: bool = False  # whether the flow is estimated from the scans (tibki.sceneflow), not read
 
     def __len__(self) -> int:
         return len(self.files)
@@ -114,3 +115,52 @@ class ScanReader:
         """Sensor origins (len(indices), dim) of those scans where the reader knows its poses without
         reading the scans, else None (the default)."""
         return None
+
+
+class ScanList(ScanReader):
+    """Scan records held in memory (a simulator's, or any host's) as a reader."""
+
+    def __init__(self, scans, dim: int = 3, has_timestamps: bool = True):
+        self.scans = list(scans)
+        self.dim, self.has_timestamps = dim, has_timestamps
+        self.has_flow = bool(self.scans) and all(scan.flow is not None for scan in self.scans)
+
+    def __len__(self) -> int:
+        return len(self.scans)
+
+    def __getitem__(self, index: int) -> Scan:
+        return self.scans[index]
+
+    def source_of(self, index: int) -> str:
+        """The scan's source, or its place in the list."""
+        return self.scans[index].source or f"scan {index}"
+
+
+class WrappedReader(ScanReader):
+    """A reader that changes another's scans (PosedReader, EstimatedFlowReader): its length, files, policy,
+    labels and sources are the wrapped reader's; subclasses give __getitem__."""
+
+    def __init__(self, reader):
+        self.reader = reader
+        self.dim, self.has_flow = reader.dim, getattr(reader, "has_flow", False)
+        self.has_timestamps = getattr(reader, "has_timestamps", False)
+
+    def __len__(self) -> int:
+        return len(self.reader)
+
+    def __getattr__(self, name):  # the wrapped reader's files, policy, labels, …
+        if name == "reader":  # not set yet (a copy being made): no recursion
+            raise AttributeError(name)
+        return getattr(self.reader, name)
+
+    def source_of(self, index: int) -> str:
+        """The wrapped reader's source of scan `index`."""
+        return self.reader.source_of(index)
+
+    def summary(self) -> dict:
+        """The wrapped reader's summary."""
+        return self.reader.summary()
+
+    def origins(self, indices):
+        """The wrapped reader's sensor origins of those scans (or None)."""
+        return self.reader.origins(indices)

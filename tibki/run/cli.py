@@ -111,6 +111,9 @@ def fuse(
     odometry_voxel: Optional[float] = typer.Option(None, help="the odometry's voxel size in metres (default: "
                                                               "KISS-ICP's max range / 100, small_gicp's 1 m)",
                                                    rich_help_panel="Odometry"),
+    flow: Optional[str] = typer.Option(None, help="scene flow of a --spatiotemporal map: dataset (default: what the "
+                                                  "files carry) or estimate (each labelled object's motion "
+                                                  "registered between consecutive scans, tibki.sceneflow)"),
     no_return: Optional[str] = typer.Option(None, "--no-return",
                                             help="beams without a return: skip (default), free (free space up to "
                                                  "the no-return range, cut at max-range) or free:<metres> "
@@ -172,7 +175,7 @@ def fuse(
     with _odometry_progress(progress and placing is not None) as placed:
         plan = plan_run(dataset, fmt, dict(label_map=label_map, labels=labels, poses=poses, no_return=no_return),
                         config or (), preset, config_overrides(parameters), scans, stride, outdir,
-                        [e for e in export.split(",") if e], on_error.value, placing, resume, placed)
+                        [e for e in export.split(",") if e], on_error.value, placing, resume, placed, flow)
     for line in plan.notes:
         typer.echo(line, err=True)
     from tibki.io.fileio import with_progress_line

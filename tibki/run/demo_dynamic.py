@@ -108,33 +108,15 @@ def _topdown(runs, world, t: float, resolution: float, path) -> None:
     OCCUPIED, else free (0) where one is FREE; the truth at t beside each map."""
     from ..evaluation.compare import union_of
     from ..evaluation.dynamic import motion_truth
-    from ..evaluation.plots import slices_figure
+    from ..evaluation.plots import occupied_columns, slices_figure
     from ..kernels.keys import pack_keys, unpack_keys
 
     z_lo, z_hi = int(np.floor(COLUMN_LO / resolution)), int(np.floor(COLUMN_HI / resolution))
     union = unpack_keys(union_of(pack_keys(run.scored.keys) for run in runs))
     in_band = union[(union[:, 2] >= z_lo) & (union[:, 2] <= z_hi)]  # truth only where the figure shows it
     truth = motion_truth(world, in_band, resolution, [t]).truth
-    panels = [(f"truth at t = {t:g} s", *_columns(in_band, truth.state, z_lo, z_hi))]
-    panels += [(run.name, *_columns(run.scored.keys, run.scored.state, z_lo, z_hi)) for run in runs]
+    panels = [(f"truth at t = {t:g} s", *occupied_columns(in_band, truth.state, z_lo, z_hi))]
+    panels += [(run.name, *occupied_columns(run.scored.keys, run.scored.state, z_lo, z_hi)) for run in runs]
     half, across = int(np.ceil(world.half_size / resolution)), int(np.ceil(SHOWN_ACROSS / resolution))
     slices_figure(panels, path, resolution, (z_lo + 0.5) * resolution, (-half, -across), (half, across),
                   "free (0) or occupied (1)", "RdYlGn_r", where=f"in a column from {COLUMN_LO:g} to {COLUMN_HI:g} m")
-
-
-def _columns(keys, state, z_lo: int, z_hi: int):
-    """(keys at height z_lo, value) per (x, y) column of the voxels with z keys in [z_lo, z_hi]: 1 where
-    one of them is OCCUPIED, else 0 where one is FREE; columns with neither are left out."""
-    from ..evaluation.compare import union_of
-    from ..evaluation.metrics import FREE, OCCUPIED
-    from ..kernels.keys import pack_keys, unpack_keys
-
-    keys, state = np.asarray(keys), np.asarray(state)
-    pick = (keys[:, 2] >= z_lo) & (keys[:, 2] <= z_hi) & ((state == OCCUPIED) | (state == FREE))
-    columns = pack_keys(keys[pick, :2])
-    occupied = union_of([columns[state[pick] == OCCUPIED]])
-    seen = union_of([columns])
-    value = np.zeros(len(seen))
-    value[np.searchsorted(seen, occupied)] = 1.0
-    flat = unpack_keys(seen, 2)
-    return np.column_stack([flat, np.full(len(flat), z_lo)]), value

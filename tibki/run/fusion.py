@@ -81,7 +81,8 @@ def select_scans(count: int, scans: Optional[str], stride: int, dataset) -> list
 
 def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files=(), preset: str = None,
              overrides: dict = None, scans: str = None, stride: int = 1, outdir=None, exports=(),
-             on_error: str = "raise", odometry=None, resume: bool = False, progress=None) -> RunPlan:
+             on_error: str = "raise", odometry=None, resume: bool = False, progress=None,
+             flow: str = None) -> RunPlan:
     """A checked plan: the dataset's reader; the config from preset, config files (layered, later
     wins) and overrides (MapConfig fields), in the reader's dimension; the selected scans; the map
     centred on them unless map_center / extent say otherwise; exports that fit the map; OUTDIR
@@ -89,7 +90,9 @@ def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files
 
     odometry (tibki.odometry.OdometrySettings): the scans are placed by odometry instead of the poses
     the dataset has (or lacks): registered in order here (progress(done, total) after each), or, when
-    `resume`, read back from the poses file in OUTDIR that the run resumed wrote."""
+    `resume`, read back from the poses file in OUTDIR that the run resumed wrote.
+    flow "estimate": a spatiotemporal map's scene flow is estimated from the scans (tibki.sceneflow),
+    replacing what the dataset carries, if anything."""
     from ..core.config import preset as named_preset
     from ..io.config_files import layer_configs
     from ..io.exports import check_export
@@ -113,7 +116,7 @@ def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files
         base = layered.config
     changes = {k: v for k, v in (overrides or {}).items() if v is not None}
     config = (base or MapConfig()).replace(**changes, dim=reader.dim)
-    check_flow(config, reader, dataset, fmt)
+    check_flow(config, reader, dataset, fmt, flow)
     for name in exports:
         check_export(name, config.dim)
     indices = select_scans(len(reader), scans, stride, dataset)
@@ -127,12 +130,27 @@ def plan_run(dataset, fmt: str = None, reader_options: dict = None, config_files
     if odometry is not None:
         reader, track, note = place_by_odometry(reader, indices, odometry.for_map(config), outdir, resume, progress)
         notes.append(note)
+    if flow == "estimate":  # after the odometry: objects are registered in the world frame
+        reader, note = estimating_flow(reader, config)
+        notes.append(note)
     config, placement = fit_to_data(config, dataset_origins(reader, indices))
     if placement:
         notes.append(placement)
     num_class_given = "num_class" in changes or (base is not None and base.num_class != MapConfig().num_class)
     return RunPlan(dataset, fmt, reader, reader_options, config, indices, outdir, list(exports), on_error, notes,
                    num_class_given=num_class_given, odometry=track)
+
+
+def estimating_flow(reader, config: MapConfig):
+    """(the reader with scene flow estimated from its scans, a note saying so)."""
+    from ..sceneflow import EstimatedFlowReader, FlowEstimation
+
+    replaced = " (replacing the dataset's)" if getattr(reader, "has_flow", False) else ""
+    settings = FlowEstimation(tuple(config.moving_classes))
+    note = (f"note: scene flow estimated from the scans{replaced}: the objects of classes "
+            f"{', '.join(map(str, settings.moving_classes))}, each registered against the scans before and after it "
+            f"(tibki.sceneflow)")
+    return EstimatedFlowReader(reader, settings), note
 
 
 def place_by_odometry(reader, indices, settings, outdir: Path, resume: bool, progress=None):
@@ -185,6 +203,8 @@ def map_options(plan: RunPlan) -> dict:
     if plan.odometry is not None:  # a resumed run keeps its poses only with the same odometry
         settings = plan.odometry.settings
         options["odometry"] = f"{settings.method} voxel {settings.voxel:g} max_range {settings.max_range:g}"
+    if getattr(plan.reader, "estimates_flow", False):  # --flow estimate, and how
+        options["flow"] = f"estimate {plan.reader.settings}"
     return options
 
 
@@ -242,13 +262,29 @@ FLOW_INPUTS = ("PCD files with fields vx vy vz, or a SemanticKITTI label folder 
                "NNNNNN.bin (3 float32 per point; --labels predictions)")
 
 
-def check_flow(config: MapConfig, reader, dataset, fmt: str) -> None:
+FLOW_CHOICES = ("dataset", "estimate")
+
+
+def check_flow(config: MapConfig, reader, dataset, fmt: str, flow: str = None) -> None:
     """A spatiotemporal map needs each point's scene flow: refuse, before fusing, a dataset whose reader
-    brings none."""
+    brings none, unless it is estimated (`flow` "estimate": then the map must be a semantic, spatiotemporal
+    one with moving classes ≥ 1, of 3-D scans)."""
     inputs = scan_inputs(config)
-    if "flow" in inputs and not getattr(reader, "has_flow", False):
+    if flow not in (None, *FLOW_CHOICES):
+        raise TibkiError(f"--flow must be one of {', '.join(FLOW_CHOICES)}, got {flow!r}")
+    if flow == "estimate":
+        if "flow" not in inputs:
+            raise TibkiError("--flow estimate gives scene flow to D-BKI's model; add --spatiotemporal (and "
+                             "--moving-classes)")
+        if config.num_class <= 2 or not any(c >= 1 for c in config.moving_classes or []):
+            raise TibkiError(f"--flow estimate finds the moving objects by class: it needs --num-class > 2 and "
+                             f"--moving-classes naming classes ≥ 1, got num_class {config.num_class} and "
+                             f"moving_classes {config.moving_classes}")
+        if reader.dim != 3:
+            raise TibkiError(f"--flow estimate registers objects in 3-D; '{dataset}' ({fmt}) has {reader.dim}-D scans")
+    elif "flow" in inputs and not getattr(reader, "has_flow", False):
         raise TibkiError(f"'{dataset}' ({fmt}) carries no scene flow, which a spatiotemporal map needs for every "
-                         f"point; flow comes from {FLOW_INPUTS}")
+                         f"point; flow comes from {FLOW_INPUTS}, or --flow estimate (from the scans)")
     if "time" in inputs and not reader.has_timestamps:
         raise TibkiError(f"'{dataset}' ({fmt}) has no scan times in seconds, which forgetting per second needs "
                          f"(--forget-unit seconds); use --forget-unit scans, or data with times (CARMEN logs, bags, "
