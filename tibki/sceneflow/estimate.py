@@ -13,7 +13,8 @@ what is estimated; every other point gets flow 0. For scan t, in the world frame
    second fits); the previous scan's motions are inverted (constant velocity);
 3. every candidate is scored on both neighbours: the share of the cluster's points it brings within
    `icp_distance` of the next scan's points (and its inverse, of the previous scan's), and their inlier
-   RMSE, each averaged over the two (the first and last scans have one neighbour). A candidate that moves
+   RMSE, the previous scan weighted by BACKWARD_WEIGHT (the first and last scans have one neighbour; one
+   without points of the class near the cluster is left out). A candidate that moves
    the cluster's centre farther than `max_step`, or up or down by more than `max_climb`, does not compete.
    `best_fit` picks: the still fit where it matches STILL_FITNESS of the points about as closely as the
    closest fit; else the most points matched, then the closest, then the smallest motion (a wall's stray
@@ -178,9 +179,8 @@ def object_motion(points: np.ndarray, following: ObjectPoints, previous: ObjectP
     is scored on both neighbours at once, the next scan's points against the motion, the previous scan's
     against its inverse: the share of points matched and their RMSE, the previous scan's weighted by
     BACKWARD_WEIGHT; a neighbour with no points of the class near the cluster (it is hidden there, or
-    gone) is left out of the score. A motion that fits one
-    neighbour by chance (the cluster shifted onto another car, a tree's sparse points onto other sparse
-    points) fits the other badly. `best_fit` picks among the scores."""
+    gone) is left out of the score. A motion that fits one neighbour by chance (the cluster shifted onto
+    another car, a tree's sparse points onto other sparse points) fits the other badly. `best_fit` picks."""
     source = _cloud(points)
     centre = points.mean(axis=0)
     sides, candidates = [], []
