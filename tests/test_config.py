@@ -31,7 +31,8 @@ def test_extent_scales_with_resolution():
     ("free_thresh", 0.0), ("free_thresh", 1.0), ("occupied_thresh", 1.5), ("num_class", 1),
     ("num_class", 2.5), ("dim", 4), ("kernel", "gaussian"), ("prior_A", 0.0), ("var_thresh", 0.0),
     ("max_range", 0.0), ("resolution", float("nan")), ("priors", [1.0, 1.0, 1.0]), ("pool_blocks", -1),
-    ("pool_blocks", 2.5), ("layout", "octree"), ("state_rule", "majority"),
+    ("pool_blocks", 2.5), ("layout", "octree"), ("state_rule", "majority"), ("extent", 64.0), ("map_center", "0,0,0"),
+    ("extent", [64.0, 64.0]),
 ])
 def test_out_of_range_values_name_the_field(field, value):
     with pytest.raises(ConfigError, match=field):

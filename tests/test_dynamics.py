@@ -315,6 +315,18 @@ def test_fuse_with_estimated_flow_writes_a_map_and_says_how(tmp_path):
     assert result.exit_code == 0, result.output
     assert "scene flow estimated from the scans" in result.output
     summary = json.loads((out / "summary.json").read_text())
-    assert "cluster_gap" in json.dumps(summary)  # the estimation's settings are recorded
+    from dataclasses import asdict
+
+    from tibki.sceneflow import FlowEstimation
+
+    def flow_entry(d):  # the reader's "flow" entry, wherever the summary nests it
+        if isinstance(d, dict):
+            if "estimated" in d.get("flow", {}):
+                return d["flow"]
+            return next((e for e in map(flow_entry, d.values()) if e is not None), None)
+        return None
+
+    expected = asdict(FlowEstimation((sim.CAR, sim.PEDESTRIAN)))
+    assert flow_entry(summary) == {"estimated": True, **expected, "moving_classes": [sim.CAR, sim.PEDESTRIAN]}
     with np.load(out / "map.npz") as saved:
         assert saved["temporal_flow"].max() > 0.5  # the cars' estimated speed reached the flow grid

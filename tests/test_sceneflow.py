@@ -64,6 +64,24 @@ def test_a_driving_box_gets_its_motion_and_a_parked_box_none():
         assert not flow[2 * n:].any()  # the wall's class never moves
 
 
+def test_a_run_in_order_reads_each_scan_once():
+    """The reader keeps the last three scans with their objects: scan i, and its neighbours i ± 1."""
+    car = box_surface((4.0, 1.8, 1.5), (1, 1, 0.75))
+    scans = [world_scan([(car + i * np.array([0.6, 0.0, 0.0]), CAR), (wall(), WALL)], i) for i in range(5)]
+
+    class CountingList(ScanList):
+        reads = []
+
+        def __getitem__(self, index):
+            self.reads.append(index)
+            return super().__getitem__(index)
+
+    reader = EstimatedFlowReader(CountingList(scans), FlowEstimation(MOVING))
+    flows = [reader[i].flow for i in range(len(reader))]
+    assert sorted(CountingList.reads) == list(range(len(scans)))
+    np.testing.assert_allclose(flows[2][:len(car)], np.tile([0.6, 0.0, 0.0], (len(car), 1)), atol=2e-3)
+
+
 def test_a_turning_box_gets_each_points_rigid_motion():
     car = box_surface((4.0, 1.8, 1.5), (1, 1, 0.75))  # (clear of the sensor origin, which a Scan drops)
     turn, shift, about = rotation_z(8.0), np.array([0.8, 0.3, 0.0]), np.array([1.0, 1.0, 0.75])

@@ -175,7 +175,8 @@ class MapConfig:
             values = getattr(self, name)
             if values is None:
                 continue
-            if len(values) != self.dim or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+            if (not hasattr(values, "__len__") or isinstance(values, str) or len(values) != self.dim
+                    or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)):
                 raise ConfigError(f"config field '{name}' needs {self.dim} finite numbers, got {values!r}")
         if self.extent is not None and min(self.extent) <= 2 * self.ell:
             raise ConfigError(f"config field 'extent' must exceed 2·ell on every axis, got {self.extent}")

@@ -1,6 +1,6 @@
 """A reader's scans with scene flow estimated from the scans before and after each (`--flow estimate`)."""
 from collections import OrderedDict
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 
@@ -26,41 +26,39 @@ class EstimatedFlowReader(WrappedReader):
                              f"{self.dim}-D")
         open3d()  # a missing library is said before any scan is read
         self.settings, self.has_flow = settings, True
-        self._objects = OrderedDict()  # index → ObjectPoints, the last CACHED_SCANS read
+        self._read = OrderedDict()  # index → (Scan, ObjectPoints), the last CACHED_SCANS read
 
     def __getstate__(self):  # a Dask worker gets the reader without the cache
-        return {**self.__dict__, "_objects": OrderedDict()}
+        return {**self.__dict__, "_read": OrderedDict()}
 
     def summary(self) -> dict:
-        """The reader's summary and how flow was estimated."""
-        s = self.settings
-        return {**self.reader.summary(), "flow": {"estimated": True, "moving_classes": list(s.moving_classes),
-                                                  "cluster_gap": s.cluster_gap, "max_step": s.max_step,
-                                                  "icp_distance": s.icp_distance, "min_fitness": s.min_fitness}}
+        """The reader's summary and how flow was estimated (every FlowEstimation setting)."""
+        settings = {**asdict(self.settings), "moving_classes": list(self.settings.moving_classes)}
+        return {**self.reader.summary(), "flow": {"estimated": True, **settings}}
 
     def __getitem__(self, index: int):
-        scan = self.reader[index]
-        current = self._objects_of(index, scan)
-        near = [self._objects_of(i) if 0 <= i < len(self) else None for i in (index + 1, index - 1)]
+        scan, current = self._scan_and_objects(index)
+        near = [self._scan_and_objects(i)[1] if 0 <= i < len(self) else None for i in (index + 1, index - 1)]
         flow = estimate_flow(current, len(scan.points), near[0], near[1], self.settings)
         if not scan.world_frame:  # the flow in the frame of the points, as readers give it
             flow = flow @ np.asarray(scan.pose, np.float64)[:3, :3]
         return replace(scan, flow=flow.astype(np.float32))
 
-    def _objects_of(self, index: int, scan=None):
-        """The clustered moving-class points of scan `index` (read when not given), kept for the next calls."""
-        if index not in self._objects:
-            scan = scan if scan is not None else self.reader[index]
+    def _scan_and_objects(self, index: int) -> tuple:
+        """Scan `index` and its clustered moving-class points, kept for the next calls (an in-order run reads
+        each scan once)."""
+        if index not in self._read:
+            scan = self.reader[index]
             if scan.labels is None:
                 raise TibkiError(f"{scan.source or f'scan {index}'}: --flow estimate finds moving objects by their "
                                  f"labels, and this scan has none")
             points = np.asarray(scan.points, np.float64)
             if not scan.world_frame:
                 points = apply_pose(points, scan.pose, 3)[0]
-            self._objects[index] = object_points(points, np.asarray(scan.labels), self.settings)
-            while len(self._objects) > CACHED_SCANS:
-                self._objects.popitem(last=False)
-        return self._objects[index]
+            self._read[index] = scan, object_points(points, np.asarray(scan.labels), self.settings)
+            while len(self._read) > CACHED_SCANS:
+                self._read.popitem(last=False)  # the first read: in order, index − 2 (index + 1 is read next)
+        return self._read[index]
 
 
 def with_estimated_flow(scans, moving_classes, **settings) -> list:
