@@ -3,9 +3,9 @@
 scatter_ball (kernels/scatter.py) gives every point–voxel pair a lookup through the layout and a
 float atomic. Here the training points are counting-sorted by their home bin (a cube of
 `bin_edge` voxels); a group of bins belongs to one CPU task at a time, which adds each point's
-ℓ-ball into a dense buffer of its own (the bin plus a halo of ⌈r⌉ + 1 voxels, per class) with
-plain adds, over a fixed box of ⌈2r⌉ voxels per axis placed by the point's position in its voxel,
-so that the innermost axis compiles to vector code. When a bin is done the buffer rows it wrote go
+ℓ-ball into a dense buffer of its own (the bin plus a halo of ⌈r⌉ + 1 voxels, per class; Taichi fields
+of the process's `Scratch`) with plain adds, over a fixed box of ⌈2r⌉ voxels per axis placed by the
+point's position in its voxel, so that the innermost axis compiles to vector code. When a bin is done the buffer rows it wrote go
 into the map: one lookup per map block the buffer overlaps, one atomic per voxel and class with
 mass (neighbouring bins share halo voxels). Distances and the test d² < r² are scatter_ball's term
 by term, so the voxels that receive mass are the same and the sums differ by float32 rounding order.
@@ -24,6 +24,7 @@ import math
 import numpy as np
 import taichi as ti
 
+from .hashed import column_bounds
 from .posterior import channel_index
 from .scatter import Labels, Points, cell_and_fraction, row_range
 from .sparse_kernel import sparse_kernel_unit
@@ -34,9 +35,11 @@ from .sparse_kernel import sparse_kernel_unit
 # in turn, in its own buffer.
 TASK_ITERATIONS = 512
 GROUPS_PER_THREAD = 16  # several tasks per thread balance the load
-BIN_EDGE = {2: 32, 3: 16}  # voxels per axis of a bin
-SMALL_BIN_EDGE = {2: 16, 3: 8}  # for many classes: where a group's buffer at BIN_EDGE would pass BUFFER_BYTES
-BUFFER_BYTES = 256 * 1024  # a group's buffer at BIN_EDGE stays in the core's L2 cache (smaller bins may not)
+# Voxels per axis of a bin, largest first: the largest whose group buffer fits BUFFER_BYTES (else the
+# smallest). Larger bins share fewer halo voxels with their neighbours, so the flush writes fewer values
+# into the map: 3-D K = 2 at 24 against 16, 7 % faster at 1 thread, the same at 2 (measured, 2026-12-18).
+BIN_EDGES = {2: (32, 16), 3: (24, 16, 8)}
+BUFFER_BYTES = 256 * 1024  # a group's buffer stays in the core's L2 cache
 ALL_BUFFERS_BYTES = 64 * 1024 ** 2  # the groups' buffers together, at most (fewer groups on many cores)
 MAX_BOX_WIDTH = 8  # wider boxes (ℓ over 4 voxels) compile slowly and gain little: scatter_ball then
 MAX_BIN_CELLS = 1 << 22  # bins of a scan's bounding box, at most max(MAX_BIN_CELLS, 4 × its points); else scatter_ball
@@ -60,10 +63,11 @@ def box_geometry(radius_vox: float) -> tuple:
 
 
 def bin_edge_for(dim: int, channels: int, radius_vox: float) -> int:
-    """Voxels per axis of a bin: BIN_EDGE, or SMALL_BIN_EDGE where a group's buffer at BIN_EDGE would pass
-    BUFFER_BYTES."""
-    side = BIN_EDGE[dim] + 2 * box_geometry(radius_vox)[1]
-    return BIN_EDGE[dim] if 4 * channels * side ** dim <= BUFFER_BYTES else SMALL_BIN_EDGE[dim]
+    """Voxels per axis of a bin: the largest of BIN_EDGES[dim] whose group buffer (the bin and its halo,
+    per class, f32) fits BUFFER_BYTES, else the smallest."""
+    halo = box_geometry(radius_vox)[1]
+    fitting = [e for e in BIN_EDGES[dim] if 4 * channels * (e + 2 * halo) ** dim <= BUFFER_BYTES]
+    return fitting[0] if fitting else BIN_EDGES[dim][-1]
 
 
 @ti.func
@@ -294,32 +298,31 @@ def binned_kernel(width: int, lanes_n: int):
     def scatter_binned(counts: ti.template(), address: ti.template(), points: Points, labels: Ints, order: Ints,
                        bin_start: Ints, bin_end: Ints, bins: Ints, bin_lo: Ints, bin_extent: Ints, bin_edge: ti.i32,
                        key_lo: Ints, index_lo: Ints, index_hi: Ints, inv_res: ti.f64, radius_vox: ti.f32, sf2: ti.f32,
-                       halo: ti.i32, buffer: ti.types.ndarray(dtype=ti.f32, ndim=2),
-                       rows: ti.types.ndarray(dtype=ti.i32, ndim=2), blocks: ti.types.ndarray(dtype=ti.i32, ndim=2),
-                       lanes: ti.types.ndarray(dtype=ti.types.vector(lanes_n, ti.f32), ndim=1), bad: Ints,
+                       halo: ti.i32, groups: ti.i32, buffer: ti.template(), rows: ti.template(), blocks: ti.template(),
+                       lanes: ti.template(), bad: Ints,
                        leaf: ti.template()):
         """Add σ0·k(d) of every point of the listed bins to channel labels[n] of the voxels within
         radius_vox of it (grid index = floor(x·inv_res) − key_lo), through the groups' buffers; bin b's
         points are order[bin_start[b] … bin_end[b]).
 
-        buffer: (groups, K·side^dim) zeros, side = bin_edge + 2·halo; it is zero again afterwards.
-        rows: (groups, K·side^(dim−1)) zeros, a mark per buffer row written (zero again afterwards);
-        blocks: (groups, (dim + 1) × the most map blocks a buffer overlaps) and lanes: (groups,) vectors of
-        lanes_n f32, a group's scratch."""
+        `groups` tasks, each with its row of a Scratch's fields (below): buffer, at least K·side^dim f32
+        zeros a row, side = bin_edge + 2·halo, zero again afterwards; rows, at least K·side^(dim−1) i32 zeros,
+        a mark per buffer row written (zero again afterwards); blocks, (dim + 1) i32 for each of the most map
+        blocks a buffer overlaps; lanes, a vector of lanes_n f32."""
         dim = ti.static(len(counts.shape) - 1)
         channels = ti.static(counts.shape[dim])
         # (what the loop needs is computed inside it: see TAICHI_NOTES on values hoisted above a loop)
-        for t in range(buffer.shape[0] * TASK_ITERATIONS):
+        for t in range(groups * TASK_ITERATIONS):
             if t % TASK_ITERATIONS == 0:
                 g = t // TASK_ITERATIONS
-                groups = buffer.shape[0]
                 side = bin_edge + 2 * halo
                 voxels = channels
                 for a in ti.static(range(dim)):
                     voxels *= side
-                if (buffer.shape[1] < voxels or rows.shape[0] < groups or rows.shape[1] * side < voxels
-                        or blocks.shape[0] < groups or lanes.shape[0] < groups or bin_end.shape[0] != bin_start.shape[0]
-                        or labels.shape[0] != points.shape[0] or bin_edge <= 0 or halo < 0):
+                if (buffer.shape[0] < groups or buffer.shape[1] < voxels or rows.shape[0] < groups
+                        or rows.shape[1] * side < voxels or blocks.shape[0] < groups or lanes.shape[0] < groups
+                        or bin_end.shape[0] != bin_start.shape[0] or labels.shape[0] != points.shape[0]
+                        or bin_edge <= 0 or halo < 0):
                     ti.atomic_add(bad[BAD_SHAPE], 1)
                     continue
                 j = g
@@ -370,44 +373,112 @@ def binned_kernel(width: int, lanes_n: int):
     return scatter_binned
 
 
-class BinnedScatter:
-    """The binned BKI update of a map (sparse kernel, CPU), with the groups' buffers kept between calls."""
+class Scratch:
+    """The groups' scratch of the binned scatter as Taichi fields in SNode trees of their own (dense):
+    buffer (groups, voxels) f32, rows (groups, rows) i32 and blocks (groups, blocks) i32, and lanes (groups,)
+    vectors of n f32 for each lane count n asked for. A call uses a corner of each (its groups, its buffer's
+    voxels…): the rows' strides are the fields' own.
+
+    Fields, not ndarrays: a field's shape is fixed when the kernel compiles, so LLVM sees the buffer's
+    consecutive addresses (an ndarray's data pointer and shape are reloaded from the kernel's arguments at
+    every store); measured on the 396k-point training set, 8 % faster at 1 thread and 15–20 % at 2. A kernel
+    compiles anew for each scratch it is given (1.5–2 s), hence one scratch for the process (ScratchPool),
+    large enough for every map. Fields start at zero; the scatter leaves them zero."""
+
+    def __init__(self, groups: int, voxels: int, rows: int, blocks: int):
+        self.shape = (groups, voxels, rows, blocks)
+        builder = ti.FieldsBuilder()
+        self.buffer, self.rows, self.blocks = ti.field(ti.f32), ti.field(ti.i32), ti.field(ti.i32)
+        builder.dense(ti.ij, (groups, voxels)).place(self.buffer)
+        builder.dense(ti.ij, (groups, rows)).place(self.rows)
+        builder.dense(ti.ij, (groups, blocks)).place(self.blocks)
+        self._trees = [builder.finalize()]
+        self._lanes = {}
+
+    @staticmethod
+    def shape_for(groups: int, channels: int, side: int, dim: int, leaf: int) -> tuple:
+        """(groups, voxels, rows, blocks) for buffers of side^dim voxels × channels and map blocks of leaf^dim
+        voxels: (dim + 1) integers for each of the most leaf blocks `side` voxels per axis overlap."""
+        return (groups, channels * side ** dim, channels * side ** (dim - 1),
+                (dim + 1) * (-(-side // leaf) + 1) ** dim)
+
+    def holds(self, shape: tuple) -> bool:
+        """Whether every field is at least as large as `shape` asks."""
+        return all(have >= need for have, need in zip(self.shape, shape))
+
+    def fields(self, lanes_n: int) -> tuple:
+        """(buffer, rows, blocks, lanes of lanes_n f32), in the kernel's order."""
+        if lanes_n not in self._lanes:
+            builder = ti.FieldsBuilder()
+            self._lanes[lanes_n] = ti.Vector.field(lanes_n, ti.f32)
+            builder.dense(ti.i, self.shape[0]).place(self._lanes[lanes_n])
+            self._trees.append(builder.finalize())
+        return self.buffer, self.rows, self.blocks, self._lanes[lanes_n]
+
+    def destroy(self) -> None:
+        """Free the fields' memory (the kernels compiled against them are not launched with them again)."""
+        for tree in self._trees:
+            tree.destroy()
+        self._trees = []
+
+
+# The smallest scratch made, (groups, voxels, rows, blocks): a buffer of BUFFER_BYTES, which bin_edge_for aims
+# at, and rows and block tables for any bin of it, so that maps of the usual kinds (K = 2 … 20, balls of 2
+# voxels) share the first scratch and its compiled kernel instead of growing it.
+SCRATCH_FLOOR = (1, BUFFER_BYTES // 4, 8192, 1024)
+
+
+class ScratchPool:
+    """The process's one Scratch, shared by every map, grown (made anew, larger on every axis needed) when a
+    call needs more. Two host threads must not scatter at once (nor may they use Taichi 1.7.4 so)."""
 
     def __init__(self):
-        self._scratch_key = None
-        self._scratch = None
+        self.scratch = None
+
+    def get(self, shape: tuple) -> Scratch:
+        """A scratch holding `shape` (Scratch.shape_for)."""
+        if self.scratch is None or not self.scratch.holds(shape):
+            grown = tuple(map(max, shape, self.scratch.shape if self.scratch else SCRATCH_FLOOR))
+            self.release()
+            self.scratch = Scratch(*grown)
+        return self.scratch
+
+    def release(self) -> None:
+        """Destroy the scratch: after a failed check, whose scatter may have left a buffer unflushed, or to give
+        its memory back (the next call makes one again, and compiles its kernel again)."""
+        if self.scratch is not None:
+            self.scratch.destroy()
+            self.scratch = None
+
+
+SCRATCH = ScratchPool()
+
+
+class BinnedScatter:
+    """The binned BKI update of a map (sparse kernel, CPU), through the process's scratch (SCRATCH)."""
 
     @staticmethod
     def applies(radius_vox: float) -> bool:
         """Whether the binned scatter takes balls of this radius (voxels): at most MAX_BOX_WIDTH across."""
         return 0.0 < radius_vox and box_geometry(radius_vox)[0] <= MAX_BOX_WIDTH
 
-    def _buffers(self, threads: int, channels: int, side: int, dim: int, width: int, leaf: int) -> tuple:
-        """The groups' buffers and row marks (zero), block tables and lanes: GROUPS_PER_THREAD groups per
-        thread, fewer where their buffers would pass ALL_BUFFERS_BYTES; made anew when their shape changes."""
-        voxels = channels * side ** dim
-        groups = max(threads, min(GROUPS_PER_THREAD * threads, ALL_BUFFERS_BYTES // (4 * voxels)))
-        key = (groups, channels, side, dim, width, leaf)
-        if self._scratch_key != key:
-            blocks = (-(-side // leaf) + 1) ** dim  # the most leaf blocks `side` voxels per axis overlap
-            self._scratch = (np.zeros((groups, voxels), np.float32),
-                             np.zeros((groups, channels * side ** (dim - 1)), np.int32),
-                             np.zeros((groups, blocks * (dim + 1)), np.int32),
-                             np.zeros((groups, lane_count(width, dim)), np.float32))
-            self._scratch_key = key
-        return self._scratch
+    @staticmethod
+    def groups_for(threads: int, voxels: int) -> int:
+        """Groups (tasks, each with a buffer of `voxels` f32): GROUPS_PER_THREAD per thread, fewer where
+        their buffers would pass ALL_BUFFERS_BYTES, at least one per thread."""
+        return max(threads, min(GROUPS_PER_THREAD * threads, ALL_BUFFERS_BYTES // (4 * voxels)))
 
     def __call__(self, grid, points: np.ndarray, labels: np.ndarray, key_lo: np.ndarray, inv_res: float,
-                 radius_vox: float, sf2: float, threads: int) -> dict:
+                 radius_vox: float, sf2: float, threads: int, bounds: tuple = None) -> dict:
         """Add σ0·k(d) of the points (local, float32, inside the grid by a ball and a voxel) to channel
-        labels of the grid's voxels within radius_vox, the grid's blocks reserved. Returns {check: count}
-        of the failed checks (empty when all held), or None when the points' bins are too many (the
-        caller takes scatter_ball)."""
+        labels of the grid's voxels within radius_vox, the grid's blocks reserved (bounds: the points'
+        hashed.column_bounds, when known). Returns {check: count} of the failed checks (empty when all
+        held), or None when the points' bins are too many (the caller takes scatter_ball)."""
         dim, channels = grid.dim, grid.channels
         width, halo = box_geometry(radius_vox)
         edge = bin_edge_for(dim, channels, radius_vox)
-        lo_cell = np.floor(np.array([points[:, a].min() for a in range(dim)], np.float64) * inv_res)
-        hi_cell = np.floor(np.array([points[:, a].max() for a in range(dim)], np.float64) * inv_res)
+        lo, hi = bounds if bounds is not None else column_bounds(points)
+        lo_cell, hi_cell = np.floor(lo * inv_res), np.floor(hi * inv_res)
         bin_lo = np.maximum(lo_cell.astype(np.int64) - key_lo, 0) // edge
         bin_hi = np.maximum(hi_cell.astype(np.int64) - key_lo, 0) // edge
         extent = bin_hi - bin_lo + 1
@@ -423,10 +494,15 @@ class BinnedScatter:
         order = np.full(len(points), -1, np.int32)
         sort_into_bins(bin_of, start, end, start.copy(), order, bad)
         bins = np.flatnonzero(count).astype(np.int32)
-        buffer, rows, blocks, lanes = self._buffers(threads, channels, edge + 2 * halo, dim, width, grid.leaf)
+        side = edge + 2 * halo
+        groups = self.groups_for(threads, channels * side ** dim)
+        scratch = SCRATCH.get(Scratch.shape_for(groups, channels, side, dim, grid.leaf))
         index_lo, index_hi = grid.index_bounds
-        scatter = binned_kernel(width, lane_count(width, dim))
-        scatter(grid.field, grid.address, points, labels, order, start, end, bins, bin_lo, extent, edge, key_lo,
-                index_lo, index_hi, inv_res, np.float32(radius_vox), np.float32(sf2), halo, buffer, rows, blocks,
-                lanes, bad, grid.leaf)
-        return {name: int(n) for name, n in zip(BAD_NAMES, bad) if n}
+        lanes_n = lane_count(width, dim)
+        binned_kernel(width, lanes_n)(grid.field, grid.address, points, labels, order, start, end, bins, bin_lo,
+                                      extent, edge, key_lo, index_lo, index_hi, inv_res, np.float32(radius_vox),
+                                      np.float32(sf2), halo, groups, *scratch.fields(lanes_n), bad, grid.leaf)
+        failed = {name: int(n) for name, n in zip(BAD_NAMES, bad) if n}
+        if failed:
+            SCRATCH.release()  # a check that failed may have skipped a flush: no stale mass for the next call
+        return failed

@@ -80,15 +80,23 @@ def blocks_touched(points: np.ndarray, inv_res: float, key_lo: np.ndarray, radiu
     return unique_blocks(blocks)
 
 
+def column_bounds(points: np.ndarray) -> tuple:
+    """(lo, hi): the points' smallest and largest coordinate per axis, float64 (column by column: numpy's
+    min(axis=0) of an (N, 3) array is 4× slower). Non-empty points only."""
+    return (np.array([points[:, a].min() for a in range(points.shape[1])], np.float64),
+            np.array([points[:, a].max() for a in range(points.shape[1])], np.float64))
+
+
 def blocks_in_box(points: np.ndarray, inv_res: float, key_lo: np.ndarray, radius: float, leaf: int,
-                  grid_voxels) -> int:
-    """An upper bound of len(blocks_touched(…)) from the points' bounding box alone (cheap)."""
+                  grid_voxels, bounds: tuple = None) -> int:
+    """An upper bound of len(blocks_touched(…)) from the points' bounding box alone (cheap); bounds: their
+    column_bounds, when known."""
     if len(points) == 0:
         return 0
     margin = radius + 1.0 if radius > 0 else 0.0
     hi_voxel = np.asarray(grid_voxels, np.int64) - 1
-    lo = np.array([points[:, a].min() for a in range(points.shape[1])], np.float64) * inv_res
-    hi = np.array([points[:, a].max() for a in range(points.shape[1])], np.float64) * inv_res
+    lo, hi = bounds if bounds is not None else column_bounds(points)
+    lo, hi = lo * inv_res, hi * inv_res
     lo = np.clip(np.floor(lo - margin).astype(np.int64) - key_lo, 0, hi_voxel) // leaf
     hi = np.clip(np.floor(hi + margin).astype(np.int64) - key_lo, 0, hi_voxel) // leaf
     per_point = int(np.prod(np.minimum(hi - lo + 1, int(2 * margin) // leaf + 2 if margin else 1)))

@@ -47,15 +47,17 @@ def test_box_holds_every_voxel_of_the_ball_and_fits_the_buffer(radius):
     rows, cols = np.nonzero(inside)
     assert np.all(offsets[cols] >= first[rows]) and np.all(offsets[cols] < first[rows] + width)
     assert width == max(1, math.ceil(2 * radius))
-    edge = binned_scatter.BIN_EDGE[3]
-    side = edge + 2 * halo
-    assert np.all(first + halo >= 0) and np.all((edge - 1) + first + halo + width <= side)
+    for edge in binned_scatter.BIN_EDGES[3]:
+        side = edge + 2 * halo
+        assert np.all(first + halo >= 0) and np.all((edge - 1) + first + halo + width <= side)
 
 
-def test_bins_are_chosen_by_buffer_size():
-    assert binned_scatter.bin_edge_for(3, 2, 2.0) == binned_scatter.BIN_EDGE[3]
-    assert binned_scatter.bin_edge_for(3, 20, 2.5) == binned_scatter.SMALL_BIN_EDGE[3]
-    assert binned_scatter.bin_edge_for(2, 20, 4.0) == binned_scatter.BIN_EDGE[2]
+def test_bins_are_the_largest_whose_buffer_fits():
+    """A buffer of (edge + 2·halo)^dim × K f32 within BUFFER_BYTES (256 KiB): 3-D r = 2 (halo 3) takes
+    24 for K = 2 (2·30³·4 = 216,000 bytes), 16 for K = 3 … 6 (6·22³·4 = 255,552), 8 beyond; 2-D 32."""
+    assert [binned_scatter.bin_edge_for(3, k, 2.0) for k in (2, 3, 6, 7, 20)] == [24, 16, 16, 8, 8]
+    assert binned_scatter.bin_edge_for(3, 20, 2.5) == 8  # the smallest, though it does not fit
+    assert binned_scatter.bin_edge_for(2, 20, 4.0) == 32
 
 
 def test_ball_wider_than_the_box_limit_takes_scatter_ball(make_map, rng):
@@ -73,7 +75,8 @@ def test_ball_wider_than_the_box_limit_takes_scatter_ball(make_map, rng):
 def test_points_spread_over_too_many_bins_take_scatter_ball(make_map, rng, monkeypatch):
     monkeypatch.setattr(binned_scatter, "MAX_BIN_CELLS", 4)
     m = make_map(MapConfig(resolution=0.1, ell=0.2))
-    points = np.concatenate([rng.uniform(-0.3, 0.3, (200, 3)), rng.uniform(-0.3, 0.3, (200, 3)) + 25.0])  # 17³ bins
+    # two clusters 30 m apart: some 13³ bins of 24 voxels, more than 4 × 400
+    points = np.concatenate([rng.uniform(-0.3, 0.3, (200, 3)), rng.uniform(-0.3, 0.3, (200, 3)) + 30.0])
     points = points.astype(np.float32)
     labels = rng.integers(0, 2, len(points))
     grid = m._grid
@@ -144,20 +147,18 @@ def test_indices_that_do_not_hold_are_counted_and_nothing_is_written(make_map, r
     start, end = np.zeros(nbins, np.int32), np.zeros(nbins, np.int32)
     end[home[0]] = len(order)
     width, halo = binned_scatter.box_geometry(2.0)
-    side = 16 + 2 * halo
-    buffer, rows = np.zeros((4, 2 * side ** 3), np.float32), np.zeros((4, 2 * side ** 2), np.int32)
-    lanes = np.zeros((4, binned_scatter.lane_count(width, 3)), np.float32)
-    blocks = np.zeros((4, 4 * (-(-side // m._grid.leaf) + 1) ** 3), np.int32)
+    scratch = binned_scatter.Scratch(*binned_scatter.Scratch.shape_for(4, 2, 16 + 2 * halo, 3, m._grid.leaf))
     bad = np.zeros(len(binned_scatter.BAD_NAMES), np.int32)
     bins = np.array([home[0], -1, nbins], np.int32)
     index_lo, index_hi = m._grid.index_bounds
     scatter = binned_scatter.binned_kernel(width, binned_scatter.lane_count(width, 3))
     scatter(m._grid.field, m._grid.address, points, labels, order, start, end, bins, bin_lo, extent, 16, key_lo,
-            index_lo, index_hi, m._inv_res, np.float32(2.0), np.float32(1.0), halo, buffer, rows, blocks, lanes, bad,
-            m._grid.leaf)
+            index_lo, index_hi, m._inv_res, np.float32(2.0), np.float32(1.0), halo, 4,
+            *scratch.fields(binned_scatter.lane_count(width, 3)), bad, m._grid.leaf)
     assert bad[binned_scatter.BAD_BIN_NUMBER] == 2 and bad[binned_scatter.BAD_POINT] == 2
     assert bad[binned_scatter.BAD_LABEL] == 1 and bad[binned_scatter.BAD_BOX] == len(far) - 1
-    assert not buffer.any() and not rows.any()  # flushed and zero again
+    assert not scratch.buffer.to_numpy().any() and not scratch.rows.to_numpy().any()  # flushed and zero again
+    scratch.destroy()
     table = m.extract()  # point 0's ball alone
     keys, counts = oracle_counts(points[:1], [1], 0.1, 0.2, 1.0, 2)
     assert_counts_close(keys, counts, table.keys, table.counts, rtol=1e-4, atol=1e-6)
@@ -195,17 +196,50 @@ def test_scratch_arrays_of_the_wrong_shape_are_refused(make_map, rng):
     start, end = np.zeros(int(np.prod(extent)), np.int32), np.zeros(int(np.prod(extent)), np.int32)
     end[:] = len(points)
     bad = np.zeros(len(binned_scatter.BAD_NAMES), np.int32)
-    buffer = np.zeros((2, 2 * side ** 3 - 1), np.float32)  # one value short
-    rows = np.zeros((2, 2 * side ** 2), np.int32)
-    lanes = np.zeros((2, binned_scatter.lane_count(width, 3)), np.float32)
-    blocks = np.zeros((2, 4 * (-(-side // m._grid.leaf) + 1) ** 3), np.int32)
+    groups, voxels, rows, blocks = binned_scatter.Scratch.shape_for(2, 2, side, 3, m._grid.leaf)
+    scratch = binned_scatter.Scratch(groups, voxels - 1, rows, blocks)  # the buffer one value short
     index_lo, index_hi = m._grid.index_bounds
     scatter = binned_scatter.binned_kernel(width, binned_scatter.lane_count(width, 3))
     scatter(m._grid.field, m._grid.address, points, labels, order, start, end, np.zeros(1, np.int32), bin_lo,
-            extent, 16, key_lo, index_lo, index_hi, m._inv_res, np.float32(2.0), np.float32(1.0), halo, buffer, rows,
-            blocks, lanes, bad, m._grid.leaf)
+            extent, 16, key_lo, index_lo, index_hi, m._inv_res, np.float32(2.0), np.float32(1.0), halo, 2,
+            *scratch.fields(binned_scatter.lane_count(width, 3)), bad, m._grid.leaf)
     assert bad[binned_scatter.BAD_SHAPE] == 2 and bad.sum() == 2  # each group, and nothing else ran
     assert m.num_observed() == 0
+    scratch.destroy()
+    whole = binned_scatter.Scratch(groups, voxels, rows, blocks)  # more groups than the scratch has rows
+    bad[:] = 0
+    scatter(m._grid.field, m._grid.address, points, labels, order, start, end, np.zeros(1, np.int32), bin_lo,
+            extent, 16, key_lo, index_lo, index_hi, m._inv_res, np.float32(2.0), np.float32(1.0), halo, 3,
+            *whole.fields(binned_scatter.lane_count(width, 3)), bad, m._grid.leaf)
+    assert bad[binned_scatter.BAD_SHAPE] == 3 and bad.sum() == 3 and m.num_observed() == 0
+    whole.destroy()
+
+
+def test_one_scratch_serves_every_map_grows_when_asked_and_goes_after_a_failed_check(make_map, rng):
+    """Maps of K = 2 and 3 share the process's scratch (at least SCRATCH_FLOOR); K = 20 with a wider ball needs
+    a larger one, which K = 2 and 4 use next; a scatter whose check failed drops it, so that no unflushed mass
+    reaches the next update."""
+    binned_scatter.SCRATCH.release()
+    points = rng.uniform(-1, 1, (200, 3)).astype(np.float32)
+    maps = [make_map(MapConfig(resolution=0.1, ell=0.2, num_class=k)) for k in (2, 3)]
+    for m in maps:
+        m.insert_training(points, rng.integers(0, m.num_class, len(points)))
+        assert binned_scatter.SCRATCH.scratch is not None
+        if m is maps[0]:
+            first = binned_scatter.SCRATCH.scratch
+        assert binned_scatter.SCRATCH.scratch is first
+    wide = make_map(MapConfig(resolution=0.1, ell=0.25, num_class=20))  # 20 × (8 + 2·4)³ voxels a buffer
+    wide.insert_training(points, rng.integers(0, 20, len(points)))
+    grown = binned_scatter.SCRATCH.scratch
+    assert first.holds(binned_scatter.SCRATCH_FLOOR)
+    assert grown is not first and grown.shape[1] == 20 * 16 ** 3 and grown.holds(first.shape)
+    for m in (maps[0], make_map(MapConfig(resolution=0.1, ell=0.2, num_class=4))):
+        m.insert_training(points, rng.integers(0, m.num_class, len(points)))
+        assert binned_scatter.SCRATCH.scratch is grown
+    m = maps[0]
+    edge = (m.lo_m - m.origin_m + 0.01).astype(np.float32)[None, :]  # its ball reaches below the grid
+    failed = m._binned(m._grid, edge, np.ones(1, np.int32), m._field_key_lo, m._inv_res, 2.0, 1.0, 2)
+    assert set(failed) == {"voxel outside the grid"} and binned_scatter.SCRATCH.scratch is None
 
 
 def test_a_failed_check_fails_the_update(make_map, rng, monkeypatch):

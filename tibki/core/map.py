@@ -18,7 +18,7 @@ from ..kernels import scatter as scatter_kernels
 from ..kernels.binned_scatter import BinnedScatter
 from ..kernels.grid import PoolFullError, release_grid
 from ..kernels.pointer_memory import PointerMemoryError
-from ..kernels.hashed import blocks_in_box, blocks_touched, unique_blocks
+from ..kernels.hashed import blocks_in_box, blocks_touched, column_bounds, unique_blocks
 from ..kernels.storage import HashedPool, default_layout, layout_named, make_grid
 from ..models import MapModels
 from .runtime import budget_hint, cpu_threads, grid_budget, require_taichi, running_arch
@@ -323,10 +323,11 @@ class BKIMap:
         return len(points)
 
     def _all_inside(self, points: np.ndarray) -> bool:
-        """Whether every (finite) local point is _inside: from the bounding box alone (column by
-        column: numpy's min(axis=0) of an (N, 3) array is 4× slower)."""
-        return len(points) == 0 or all(points[:, a].min() >= self._inner_lo[a] and
-                                       points[:, a].max() <= self._inner_hi[a] for a in range(points.shape[1]))
+        """Whether every (finite) local point is _inside: from the bounding box alone."""
+        if len(points) == 0:
+            return True
+        lo, hi = column_bounds(points)
+        return bool(np.all(lo >= self._inner_lo) and np.all(hi <= self._inner_hi))
 
     def _model_grid(self, channels: int):
         """A grid of the counts grid's layout and extent with `channels` values per voxel, for a map model."""
@@ -350,14 +351,15 @@ class BKIMap:
         labels = np.ascontiguousarray(labels, dtype=np.int32)
         sparse = self.config.kernel == "sparse"
         radius = self.config.ell / self.resolution if sparse else 0.0  # in voxels
+        bounds = column_bounds(points)  # once, for the reservation's bound and the binned scatter
         self._reserve(lambda lo, leaf: blocks_touched(points, self._inv_res, lo, radius, leaf, self._grid.shape),
                       bound_of=lambda lo, leaf: blocks_in_box(points, self._inv_res, lo, radius, leaf,
-                                                              self._grid.shape))
+                                                              self._grid.shape, bounds))
         grid = self._grid
         if not sparse:
             scatter_kernels.scatter_counting(grid.field, grid.address, points, labels, self._field_key_lo,
                                              self._inv_res)
-        elif not self._scatter_binned(grid, points, labels, radius):
+        elif not self._scatter_binned(grid, points, labels, radius, bounds):
             scatter_kernels.scatter_ball(grid.field, grid.address, points, labels, scatter_kernels.NO_VALUES,
                                          self._field_key_lo, self._inv_res, np.float32(radius),
                                          np.array([self.config.sf2], np.float32))
@@ -366,12 +368,12 @@ class BKIMap:
             self._bins = None
         self.training_inserted += len(points)
 
-    def _scatter_binned(self, grid, points: np.ndarray, labels: np.ndarray, radius: float) -> bool:
+    def _scatter_binned(self, grid, points: np.ndarray, labels: np.ndarray, radius: float, bounds: tuple) -> bool:
         """The CPU's binned update (kernels/binned_scatter.py); False where it does not apply."""
         if self._binned is None or not self._binned.applies(radius):
             return False
         failed = self._binned(grid, points, labels, self._field_key_lo, self._inv_res, radius, self.config.sf2,
-                              cpu_threads())
+                              cpu_threads(), bounds)
         if failed:
             raise InternalKernelError(f"binned scatter: {failed}")
         return failed is not None
