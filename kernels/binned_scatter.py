@@ -5,10 +5,11 @@ float atomic. Here the training points are counting-sorted by their home bin (a 
 `bin_edge` voxels); a group of bins belongs to one CPU task at a time, which adds each point's
 ℓ-ball into a dense buffer of its own (the bin plus a halo of ⌈r⌉ + 1 voxels, per class; Taichi fields
 of the process's `Scratch`) with plain adds, over a fixed box of ⌈2r⌉ voxels per axis placed by the
-point's position in its voxel, so that the innermost axis compiles to vector code. When a bin is done the buffer rows it wrote go
-into the map: one lookup per map block the buffer overlaps, one atomic per voxel and class with
-mass (neighbouring bins share halo voxels). Distances and the test d² < r² are scatter_ball's term
-by term, so the voxels that receive mass are the same and the sums differ by float32 rounding order.
+point's position in its voxel, so that the innermost axis compiles to vector code. When a bin is done
+the buffer rows it wrote go into the map: one lookup per map block the buffer overlaps, one atomic
+per voxel and class with mass (neighbouring bins share halo voxels). Distances and the test d² < r²
+are scatter_ball's term by term, so the voxels that receive mass are the same and the sums differ by
+float32 rounding order.
 
 Memory safety: a point's bin is computed once (count_bins) and stored; sort_into_bins and the
 scatter read it, and every index read from another kernel's output (a bin number, a point number,
@@ -381,7 +382,7 @@ class Scratch:
 
     Fields, not ndarrays: a field's shape is fixed when the kernel compiles, so LLVM sees the buffer's
     consecutive addresses (an ndarray's data pointer and shape are reloaded from the kernel's arguments at
-    every store); measured on the 396k-point training set, 8 % faster at 1 thread and 15–20 % at 2. A kernel
+    every store); measured on the 396k-point training set, 8–14 % faster at 1 thread and 12–20 % at 2. A kernel
     compiles anew for each scratch it is given (1.5–2 s), hence one scratch for the process (ScratchPool),
     large enough for every map. Fields start at zero; the scatter leaves them zero."""
 

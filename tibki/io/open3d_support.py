@@ -1,5 +1,5 @@
-"""open3d, imported only where it is needed (reading PLY scans, estimating scene flow), with a one-line reason when
-it fails.
+"""open3d, imported only where it is needed (reading PLY scans, estimating scene flow), with a one-line
+reason when it fails.
 
 open3d's Linux wheel links the system library libusb-1.0, which a bare machine lacks: there
 `import open3d` raises `ImportError: libusb-1.0.so.0 ...` although pip installed it. Nothing else
